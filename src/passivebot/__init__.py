@@ -1,0 +1,21 @@
+"""passivebot: reference software for passive, brake-controlled mobile robots.
+
+Import as ``import passivebot as pb``. The math layers (kinematics, brakes, control, plant)
+import no plotting, CLI or middleware.
+"""
+
+from passivebot.kinematics import PRP_WHEEL_ANGLES, OmniRobot, body_from_world, cross2, rot2, world_from_body
+from passivebot.observation import RobotObservation
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "PRP_WHEEL_ANGLES",
+    "OmniRobot",
+    "RobotObservation",
+    "__version__",
+    "body_from_world",
+    "cross2",
+    "rot2",
+    "world_from_body",
+]
