@@ -176,7 +176,7 @@ class OmniRobot:
 
     @cached_property
     def _body_from_wheels(self) -> FloatArray:
-        pinv = np.linalg.pinv(self.wheel_jacobian)
+        pinv = np.asarray(np.linalg.pinv(self.wheel_jacobian), dtype=float)
         pinv.setflags(write=False)
         return pinv
 
@@ -203,4 +203,4 @@ class OmniRobot:
             Signed brake torques on the wheels, N m.
         """
         tau = np.asarray(torques, dtype=float)
-        return np.asarray(tau @ self.wheel_jacobian)
+        return np.asarray(tau @ self.wheel_jacobian, dtype=float)
