@@ -1,0 +1,383 @@
+"""The result of one simulation run: recorded arrays, metrics, and saving/loading them.
+
+A :class:`Result` holds every quantity sampled at the recording rate (shapes below use ``T``
+samples, ``n`` robots, ``k`` wheels per robot, ``C`` control steps, ``P`` path samples), the
+run's metadata, and the metrics computed from the arrays by :func:`compute_metrics`.
+
+On disk a result is a directory with ``arrays.npz`` (every array, no pickles), ``meta.json``
+(scenario, package version, seed, controller, metrics) and a ``COMPLETE`` marker holding the
+SHA-256 of both files. :meth:`Result.save` writes into a temporary directory next to the
+target, fsyncs, and renames it into place, so a half-written result never carries the marker;
+:func:`load_result` refuses a directory without it, or whose files do not match it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import uuid
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["ARRAY_FIELDS", "FORMAT_VERSION", "Result", "ResultError", "compute_metrics", "load_result"]
+
+FloatArray = NDArray[np.float64]
+
+#: Version of the on-disk layout (bump on an incompatible change).
+FORMAT_VERSION = 1
+
+_ARRAYS = "arrays.npz"
+_META = "meta.json"
+_MARKER = "COMPLETE"
+
+
+class ResultError(ValueError):
+    """A result directory that is missing, partial, corrupt or of an unknown format."""
+
+
+@dataclass(eq=False)
+class Result:
+    """Everything recorded in one run.
+
+    Attributes
+    ----------
+    t : ndarray, shape (T,)
+        Sample times, s.
+    object_pose : ndarray, shape (T, 3)
+        Object pose ``(x, y, theta_o)`` of the representative point, world frame, m and rad.
+    robot_pose : ndarray, shape (T, n, 3)
+        Robot centre poses ``(x, y, psi)``, world frame.
+    wheel_speeds : ndarray, shape (T, n, k)
+        True wheel speeds, rad/s.
+    brake_commands : ndarray, shape (T, n, k)
+        Commanded brake magnitudes ``c_i`` in [0, tau_max], N m.
+    brake_torques : ndarray, shape (T, n, k)
+        Applied (signed) brake torques, N m.
+    human_force : ndarray, shape (T, 2)
+        Human force at the handle, world frame, N.
+    kinetic_energy, human_work, dissipation : ndarray, shape (T,)
+        Kinetic energy, cumulative human work and cumulative dissipation (brakes, rolling,
+        joints), J.
+    desired_pose : ndarray, shape (T, 3)
+        Desired pose of the representative point (nearest path point, desired heading).
+    progress : ndarray, shape (T,)
+        Arc length of the nearest path point, m.
+    position_error : ndarray, shape (T,)
+        Distance from the representative point to its nearest path point, m.
+    lateral_error : ndarray, shape (T,)
+        Signed lateral error, positive to the left of the path, m.
+    orientation_error : ndarray, shape (T,)
+        ``theta_o`` minus the desired heading, wrapped to (-pi, pi], rad.
+    virtual_force, brake_force, assist_force : ndarray, shape (T, n, 2)
+        Each robot's virtual force, the brake force it realises and the assist it needs
+        (eq. 10), world frame, N.
+    feasible : ndarray of bool, shape (T, n)
+        Whether each virtual force lay in its feasible polygon.
+    control_feasible : ndarray of bool, shape (C, n)
+        The same at every control step (the basis of ``infeasible_fraction``).
+    path_points : ndarray, shape (P, 2)
+        Dense samples of the desired path, world frame, m.
+    attachments : ndarray, shape (n, 2)
+        Attachment points in the object frame, m.
+    max_brake_torque : ndarray, shape (n,)
+        ``tau_max`` of each robot, N m.
+    controller : str
+    scenario : dict
+        The scenario as a JSON-safe dict (``Scenario.model_dump(mode="json")``).
+    seed : int
+    version : str
+        Package version that produced the result.
+    metrics : dict
+        See :func:`compute_metrics`.
+    """
+
+    t: FloatArray
+    object_pose: FloatArray
+    robot_pose: FloatArray
+    wheel_speeds: FloatArray
+    brake_commands: FloatArray
+    brake_torques: FloatArray
+    human_force: FloatArray
+    kinetic_energy: FloatArray
+    human_work: FloatArray
+    dissipation: FloatArray
+    desired_pose: FloatArray
+    progress: FloatArray
+    position_error: FloatArray
+    lateral_error: FloatArray
+    orientation_error: FloatArray
+    virtual_force: FloatArray
+    brake_force: FloatArray
+    assist_force: FloatArray
+    feasible: NDArray[np.bool_]
+    control_feasible: NDArray[np.bool_]
+    path_points: FloatArray
+    attachments: FloatArray
+    max_brake_torque: FloatArray
+    controller: str
+    scenario: dict[str, Any]
+    seed: int
+    version: str
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_robots(self) -> int:
+        """Number of robots ``n``."""
+        return int(self.attachments.shape[0])
+
+    def arrays(self) -> dict[str, NDArray[Any]]:
+        """Every array field by name (what ``arrays.npz`` holds)."""
+        return {name: getattr(self, name) for name in ARRAY_FIELDS}
+
+    def save(self, directory: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
+        """Write the result atomically to ``directory``.
+
+        Parameters
+        ----------
+        directory : path
+            Target directory; it must not exist unless ``overwrite``.
+        overwrite : bool
+            Replace an existing result there.
+
+        Returns
+        -------
+        pathlib.Path
+            The directory written.
+
+        Raises
+        ------
+        FileExistsError
+            If ``directory`` exists and ``overwrite`` is False.
+        """
+        target = Path(directory)
+        if target.exists() and not overwrite:
+            raise FileExistsError(f"{target}: already exists (pass overwrite=True to replace it)")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.parent / f".{target.name}.tmp-{uuid.uuid4().hex}"
+        tmp.mkdir()
+        try:
+            with open(tmp / _ARRAYS, "wb") as fh:
+                np.savez(fh, **self.arrays())  # type: ignore[arg-type]
+                _fsync(fh)
+            meta = {
+                "format": FORMAT_VERSION,
+                "version": self.version,
+                "controller": self.controller,
+                "seed": int(self.seed),
+                "scenario": self.scenario,
+                "metrics": _json_safe(self.metrics),
+            }
+            with open(tmp / _META, "w", encoding="utf-8") as fh:
+                json.dump(meta, fh, indent=2, allow_nan=False)
+                _fsync(fh)
+            # The marker is written last: its presence means both files are whole.
+            marker = {name: _sha256(tmp / name) for name in (_ARRAYS, _META)}
+            with open(tmp / _MARKER, "w", encoding="utf-8") as fh:
+                json.dump(marker, fh)
+                _fsync(fh)
+            _fsync_dir(tmp)
+            if target.exists():
+                trash = target.parent / f".{target.name}.old-{uuid.uuid4().hex}"
+                target.rename(trash)
+                tmp.rename(target)
+                shutil.rmtree(trash)
+            else:
+                tmp.rename(target)
+            _fsync_dir(target.parent)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return target
+
+
+#: Names of the array fields of :class:`Result`, in declaration order.
+ARRAY_FIELDS: tuple[str, ...] = tuple(
+    f.name
+    for f in fields(Result)
+    if f.name not in ("controller", "scenario", "seed", "version", "metrics")
+)
+
+
+def _fsync(fh: Any) -> None:
+    fh.flush()
+    os.fsync(fh.fileno())
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _json_safe(value: Any) -> Any:
+    """Metrics as plain JSON: numpy scalars to Python, non-finite floats to None."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    return value
+
+
+def load_result(directory: str | os.PathLike[str]) -> Result:
+    """Read a result written by :meth:`Result.save`.
+
+    Raises
+    ------
+    ResultError
+        If the directory is missing, has no ``COMPLETE`` marker (a partial write), a file
+        does not match its checksum (truncated or corrupt), or content is missing.
+    """
+    d = Path(directory)
+    if not d.is_dir():
+        raise ResultError(f"{d}: no such result directory")
+    marker_path = d / _MARKER
+    if not marker_path.is_file():
+        raise ResultError(f"{d}: not a complete result (no {_MARKER} marker): the write was interrupted")
+    try:
+        marker = json.loads(marker_path.read_text(encoding="utf-8"))
+        if not isinstance(marker, dict):
+            raise ValueError("not a mapping")
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ResultError(f"{d / _MARKER}: corrupt marker ({exc})") from None
+    for name in (_ARRAYS, _META):
+        p = d / name
+        if not p.is_file():
+            raise ResultError(f"{p}: missing")
+        if marker.get(name) != _sha256(p):
+            raise ResultError(f"{p}: corrupt or truncated (checksum does not match {_MARKER})")
+    try:
+        meta = json.loads((d / _META).read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ResultError(f"{d / _META}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT_VERSION:
+        got = meta.get("format") if isinstance(meta, dict) else meta
+        raise ResultError(f"{d / _META}: format must be {FORMAT_VERSION}, got {got!r}")
+    try:
+        with np.load(d / _ARRAYS, allow_pickle=False) as npz:
+            arrays = {name: npz[name] for name in npz.files}
+    except (OSError, ValueError) as exc:
+        raise ResultError(f"{d / _ARRAYS}: unreadable ({exc})") from None
+    missing = [name for name in ARRAY_FIELDS if name not in arrays]
+    if missing:
+        raise ResultError(f"{d / _ARRAYS}: missing arrays {', '.join(missing)}")
+    for key in ("version", "controller", "seed", "scenario", "metrics"):
+        if key not in meta:
+            raise ResultError(f"{d / _META}: missing key {key!r}")
+    return Result(
+        **{name: arrays[name] for name in ARRAY_FIELDS},
+        controller=str(meta["controller"]),
+        scenario=meta["scenario"],
+        seed=int(meta["seed"]),
+        version=str(meta["version"]),
+        metrics=meta["metrics"],
+    )
+
+
+def compute_metrics(
+    *,
+    t: ArrayLike,
+    position_error: ArrayLike,
+    orientation_error: ArrayLike,
+    human_force: ArrayLike,
+    assist_force: ArrayLike,
+    kinetic_energy: ArrayLike,
+    human_work: ArrayLike,
+    dissipation: ArrayLike,
+    brake_torques: ArrayLike,
+    wheel_speeds: ArrayLike,
+    control_feasible: ArrayLike,
+    completed: bool,
+    finish_time: float | None,
+) -> dict[str, Any]:
+    """Summary numbers of a run, from the recorded arrays.
+
+    Every sample counts equally (the recording is uniform in time).
+
+    Parameters
+    ----------
+    t : array-like, shape (T,)
+        Sample times, s (``duration_s`` is ``t[-1] - t[0]``).
+    position_error : array-like, shape (T,)
+        m.
+    orientation_error : array-like, shape (T,)
+        rad.
+    human_force : array-like, shape (T, 2)
+        N.
+    assist_force : array-like, shape (T, n, 2)
+        N.
+    kinetic_energy, human_work, dissipation : array-like, shape (T,)
+        J (the last two cumulative).
+    brake_torques, wheel_speeds : array-like, shape (T, n, k)
+        Applied torque (N m) and wheel speed (rad/s).
+    control_feasible : array-like of bool, shape (C, n)
+        Feasibility of each robot's virtual force at each control step.
+    completed : bool
+        Whether the object reached the path end.
+    finish_time : float or None
+        When it did, s.
+
+    Returns
+    -------
+    dict
+        ``rms_position_error_m`` = sqrt(mean e²); ``max_position_error_m`` = max e;
+        ``rms_orientation_error_deg``, ``max_orientation_error_deg`` the same of
+        ``|orientation_error|`` in degrees; ``completed``; ``time_to_finish_s`` = finish time,
+        or None if not completed (JSON null); ``duration_s``; ``human_work_J`` = last
+        ``human_work``; ``mean_human_force_N``, ``peak_human_force_N`` = mean and max of
+        ``|human_force|``; ``mean_assist_force_N`` = time mean of ``sum_k |assist_force_k|``;
+        ``infeasible_fraction`` = share of control steps where some robot's virtual force
+        was infeasible; ``energy_balance_error_J`` = max ``|KE - KE[0] + dissipation -
+        human_work|``; ``max_brake_power_W`` = max over samples, robots and wheels of
+        ``tau * phi_dot`` (never positive for a brake, up to rounding).
+    """
+    tt = np.asarray(t, dtype=float)
+    e = np.asarray(position_error, dtype=float)
+    eo = np.degrees(np.abs(np.asarray(orientation_error, dtype=float)))
+    fh = np.linalg.norm(np.asarray(human_force, dtype=float), axis=-1)
+    fa = np.linalg.norm(np.asarray(assist_force, dtype=float), axis=-1).sum(axis=-1)
+    ke = np.asarray(kinetic_energy, dtype=float)
+    work = np.asarray(human_work, dtype=float)
+    diss = np.asarray(dissipation, dtype=float)
+    power = np.asarray(brake_torques, dtype=float) * np.asarray(wheel_speeds, dtype=float)
+    cf = np.asarray(control_feasible, dtype=bool)
+    infeasible = float(np.mean(~np.all(cf, axis=-1))) if cf.shape[0] > 0 else 0.0
+    return {
+        "rms_position_error_m": float(np.sqrt(np.mean(e**2))),
+        "max_position_error_m": float(np.max(e)),
+        "rms_orientation_error_deg": float(np.sqrt(np.mean(eo**2))),
+        "max_orientation_error_deg": float(np.max(eo)),
+        "completed": bool(completed),
+        "time_to_finish_s": float(finish_time) if completed and finish_time is not None else None,
+        "duration_s": float(tt[-1] - tt[0]),
+        "human_work_J": float(work[-1]),
+        "mean_human_force_N": float(np.mean(fh)),
+        "peak_human_force_N": float(np.max(fh)),
+        "mean_assist_force_N": float(np.mean(fa)),
+        "infeasible_fraction": infeasible,
+        "energy_balance_error_J": float(np.max(np.abs(ke - ke[0] + diss - work))),
+        "max_brake_power_W": float(np.max(power)) if power.size else 0.0,
+    }
