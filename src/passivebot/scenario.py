@@ -1,0 +1,726 @@
+"""Scenarios: the validated YAML description of one simulation run, and the built-ins.
+
+A scenario file says everything a run needs: the robots (layout, masses, where they hold the
+object), the object, the human, the desired path, the controller and its gains, the time steps,
+sensor and brake imperfections, the seed and an initial error to correct. It is read with
+``yaml.safe_load`` and validated once, here, by a pydantic v2 schema; every problem found is
+reported as one line naming its key path and the bad value, e.g.
+``robots[1].mass: must be > 0, got -3``, all of them together in one :class:`ScenarioError`.
+
+Built-in scenarios ship with the package (``passivebot/scenarios/*.yaml``) and load by name:
+``paper`` (two PRPs side by side across the direction of travel, the Fig. 8 situation),
+``paper-inline`` (one behind the other), ``single`` (one PRP, Section II), ``three-robots``
+(a longer object) and ``slalom`` (an S-shaped path).
+
+Assumptions of the built-ins (numbers the paper does not give)
+----------------------------------------------------------------
+* PRP layout from the paper: three omni wheels at 90°, 210°, 330°, MR brake with 5.6 N m
+  maximum torque (Section II-A); wheel radius 0.05 m and wheel distance 0.2 m from the
+  centre are our choice.
+* PRP mass 10 kg, yaw inertia 0.3 kg m² (a 0.25 m disc), wheel inertia 1e-4 kg m²,
+  viscous rolling resistance 0.02 N m s/rad per wheel, free-joint viscous friction
+  0.05 N m s/rad; a wheel slower than 0.01 rad/s counts as at rest for the controller.
+* Object: 20 kg, 1.2 m × 0.6 m (inertia from the rectangle, 3.0 kg m²); three-robots
+  carries a 2.4 m × 0.6 m, 35 kg object.
+* Robots of ``paper`` at (0, ±0.25) m in the object frame (side by side, across the travel
+  direction, object heading = travel direction); ``paper-inline`` at (±0.4, 0) m.
+* Human: pushes at the rear edge of the object, wants 0.3 m/s, force gain 60 N s/m,
+  at most 60 N.
+* Stand-in for Fig. 9: 1.5 m straight along +x, a 90° left arc of radius 1.5 m, 1.5 m
+  straight (5.36 m). Desired orientation: the path tangent.
+* Controller gains kp = 200 N/m, kd = 80 N s/m on both axes.
+* Plant step 1 ms, control period 5 ms, recording 100 Hz, at most 30 s.
+* Initial error: the object starts 0.05 m to the left of the path start and turned by 5°.
+* Ideal sensors and brakes (no noise, lag or fault) unless a scenario says otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Mapping, Sequence
+from importlib import resources
+from pathlib import Path as FsPath
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+if TYPE_CHECKING:
+    from passivebot.path import Path
+    from passivebot.plant import PlantParams
+
+__all__ = [
+    "BrakeFault",
+    "BrakesSpec",
+    "ControllerSpec",
+    "HumanSpec",
+    "InitialOffset",
+    "LayoutSpec",
+    "ObjectSpec",
+    "PathSpec",
+    "RobotSpec",
+    "Scenario",
+    "ScenarioError",
+    "SensorsSpec",
+    "build_human",
+    "build_path",
+    "build_plan",
+    "build_plant_params",
+    "builtin_scenarios",
+    "initial_object_pose",
+    "load_scenario",
+    "scenario_from_dict",
+    "scenario_to_yaml",
+]
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; ``problems`` holds one line per problem.
+
+    Parameters
+    ----------
+    problems : list of str
+        Each names a key path and the bad value, e.g. ``robots[1].mass: must be > 0, got -3``.
+    """
+
+    def __init__(self, problems: Sequence[str]) -> None:
+        self.problems: list[str] = list(problems)
+        super().__init__("\n".join(self.problems))
+
+
+# --- field types --------------------------------------------------------------------------
+# strict=True: a YAML string "20" or a bool is not silently taken for a number.
+Real = Annotated[float, Field(strict=True)]
+Positive = Annotated[float, Field(strict=True, gt=0)]
+NonNegative = Annotated[float, Field(strict=True, ge=0)]
+Vec2 = Annotated[tuple[Real, ...], Field(min_length=2, max_length=2)]
+PositiveVec2 = Annotated[tuple[Positive, ...], Field(min_length=2, max_length=2)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class LayoutSpec(_Model):
+    """Wheel layout of one robot (becomes a :class:`passivebot.kinematics.OmniRobot`)."""
+
+    wheel_angles_deg: tuple[Real, ...] = Field(default=(90.0, 210.0, 330.0), min_length=3)
+    wheel_radius: Positive = 0.05
+    wheel_distance: Positive = 0.2
+    max_brake_torque: Positive = 5.6
+    speed_eps: NonNegative = 0.01
+
+
+class RobotSpec(_Model):
+    """One robot: layout, inertia, where it holds the object, losses."""
+
+    layout: LayoutSpec = LayoutSpec()
+    mass: Positive = 10.0
+    yaw_inertia: Positive = 0.3
+    attachment: Vec2
+    initial_yaw_deg: Real = 0.0
+    wheel_inertia: NonNegative = 1e-4
+    rolling_resistance: NonNegative = 0.02
+    joint_friction: NonNegative = 0.05
+
+
+class ObjectSpec(_Model):
+    """The carried object: mass and either its size (a uniform rectangle) or its yaw inertia."""
+
+    mass: Positive
+    size: PositiveVec2 | None = None
+    inertia: Positive | None = None
+
+    @model_validator(mode="after")
+    def _size_or_inertia(self) -> ObjectSpec:
+        if (self.size is None) == (self.inertia is None):
+            raise ValueError("give either size [l, w] or inertia, not both or neither")
+        return self
+
+
+class _HumanBase(_Model):
+    handle: Vec2 = (-0.6, 0.0)
+
+
+class PusherSpec(_HumanBase):
+    """A human who pushes along the path toward a desired speed (force saturates)."""
+
+    model: Literal["pusher"]
+    speed: Positive = 0.3
+    gain: Positive = 60.0
+    max_force: Positive = 60.0
+
+
+class SteeringSpec(_HumanBase):
+    """A human who pushes toward a desired speed and also steers toward a look-ahead point."""
+
+    model: Literal["steering"]
+    speed: Positive = 0.3
+    gain: Positive = 60.0
+    max_force: Positive = 60.0
+    steer_gain: NonNegative = 100.0
+    lookahead: Positive = 0.5
+
+
+class RecordedSpec(_HumanBase):
+    """A recorded force history, world frame, interpolated linearly in time."""
+
+    model: Literal["recorded"]
+    times: tuple[NonNegative, ...] = Field(min_length=1)
+    forces: tuple[Vec2, ...] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RecordedSpec:
+        if len(self.times) != len(self.forces):
+            raise ValueError(
+                f"times and forces must have the same length, got {len(self.times)} and {len(self.forces)}"
+            )
+        if any(b <= a for a, b in zip(self.times, self.times[1:], strict=False)):
+            raise ValueError(f"times must increase strictly, got {_fmt(list(self.times))}")
+        return self
+
+
+HumanSpec = Annotated[PusherSpec | SteeringSpec | RecordedSpec, Field(discriminator="model")]
+
+
+class _PathBase(_Model):
+    orientation: Literal["tangent", "fixed"] = "tangent"
+
+
+class PaperPathSpec(_PathBase):
+    """Our stand-in for Fig. 9: straight, 90° left arc, straight."""
+
+    kind: Literal["paper"]
+    straight: Positive = 1.5
+    radius: Positive = 1.5
+
+
+class SlalomPathSpec(_PathBase):
+    """An S-shaped path along +x."""
+
+    kind: Literal["slalom"]
+    length: Positive = 5.0
+    amplitude: Positive = 0.5
+    periods: Positive = 1.0
+
+
+class LoopPathSpec(_PathBase):
+    """A closed loop (a circle started at its bottom, heading +x)."""
+
+    kind: Literal["loop"]
+    radius: Positive = 1.5
+
+
+class LinePathSpec(_PathBase):
+    """A straight line from the origin."""
+
+    kind: Literal["line"]
+    length: Positive = 3.0
+    heading_deg: Real = 0.0
+
+
+class WaypointsPathSpec(_PathBase):
+    """A smooth path through waypoints (world frame, m)."""
+
+    kind: Literal["waypoints"]
+    points: tuple[Vec2, ...] = Field(min_length=2)
+
+
+PathSpec = Annotated[
+    PaperPathSpec | SlalomPathSpec | LoopPathSpec | LinePathSpec | WaypointsPathSpec,
+    Field(discriminator="kind"),
+]
+
+
+class ControllerSpec(_Model):
+    """Controller name (a key of ``passivebot.control.CONTROLLERS``) and PD gains (eq. 15)."""
+
+    name: str = "distributed"
+    kp: Positive = 200.0
+    kd: NonNegative = 80.0
+
+
+class SensorsSpec(_Model):
+    """Sensor imperfections (all zero = ideal sensors).
+
+    ``encoder_counts`` / ``joint_encoder_counts``: counts per revolution of the wheel and
+    free-joint encoders (0 = continuous); ``*_noise_std``: white-noise standard deviations of
+    the reported wheel speeds (rad/s), joint angle (rad) and each odometry wheel-angle
+    increment (rad, a random-walk drift); ``odometry_radius_error``: relative error of the
+    wheel radius odometry assumes (a systematic drift).
+    """
+
+    encoder_counts: Annotated[int, Field(strict=True, ge=0)] = 0
+    joint_encoder_counts: Annotated[int, Field(strict=True, ge=0)] = 0
+    wheel_speed_noise_std: NonNegative = 0.0
+    joint_angle_noise_std: NonNegative = 0.0
+    odometry_increment_noise_std: NonNegative = 0.0
+    odometry_radius_error: Annotated[float, Field(strict=True, gt=-1)] = 0.0
+
+
+class BrakeFault(_Model):
+    """A brake that fails at time ``at``: it then gives 0 or a fixed torque magnitude."""
+
+    robot: Annotated[int, Field(strict=True, ge=0)]
+    wheel: Annotated[int, Field(strict=True, ge=0)]
+    mode: Literal["stuck_zero", "stuck_value"]
+    value: NonNegative = 0.0
+    at: NonNegative = 0.0
+
+
+class BrakesSpec(_Model):
+    """Brake imperfections: first-order lag (time constant, s) and faults."""
+
+    lag: NonNegative = 0.0
+    faults: tuple[BrakeFault, ...] = ()
+
+
+class InitialOffset(_Model):
+    """Start pose of the object relative to the path start.
+
+    ``position`` is in the path-start frame (x along the start tangent, y to its left), m;
+    ``heading_deg`` is added to the start heading.
+    """
+
+    position: Vec2 = (0.0, 0.0)
+    heading_deg: Real = 0.0
+
+
+class Scenario(_Model):
+    """A complete, validated scenario. Build one with :func:`load_scenario` or
+    :func:`scenario_from_dict`; it is immutable (use :meth:`with_overrides`)."""
+
+    name: str = "unnamed"
+    description: str = ""
+    robots: tuple[RobotSpec, ...] = Field(min_length=1)
+    object: ObjectSpec
+    human: HumanSpec
+    path: PathSpec
+    controller: ControllerSpec = ControllerSpec()
+    dt: Positive = 0.001
+    control_period: Positive = 0.005
+    duration: Positive = 30.0
+    record_rate: Positive = 100.0
+    sensors: SensorsSpec = SensorsSpec()
+    brakes: BrakesSpec = BrakesSpec()
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    initial_offset: InitialOffset = InitialOffset()
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> Scenario:
+        # Checks that need more than one field; each line carries its own key path (see
+        # _problems_from_validation_error, which splits them again).
+        problems: list[str] = []
+        names = _controller_names()
+        if self.controller.name not in names:
+            problems.append(
+                f"controller.name: must be one of {', '.join(names)}, got {self.controller.name!r}"
+            )
+        if self.control_period < self.dt * (1 - 1e-9):
+            problems.append(f"control_period: must be >= dt ({self.dt!r}), got {self.control_period!r}")
+        if 1.0 / self.record_rate < self.dt * (1 - 1e-9):
+            problems.append(f"record_rate: must be <= 1/dt ({1.0 / self.dt:g} Hz), got {self.record_rate!r}")
+        if self.duration < self.dt:
+            problems.append(f"duration: must be >= dt ({self.dt!r}), got {self.duration!r}")
+        n = len(self.robots)
+        k0 = len(self.robots[0].layout.wheel_angles_deg)
+        for i, r in enumerate(self.robots):
+            if len(r.layout.wheel_angles_deg) != k0:
+                problems.append(
+                    f"robots[{i}].layout.wheel_angles_deg: every robot must have {k0} wheels like robots[0],"
+                    f" got {len(r.layout.wheel_angles_deg)}"
+                )
+        for i, f in enumerate(self.brakes.faults):
+            if f.robot >= n:
+                problems.append(f"brakes.faults[{i}].robot: must be < {n} (the number of robots), got {f.robot}")
+                continue
+            k = len(self.robots[f.robot].layout.wheel_angles_deg)
+            if f.wheel >= k:
+                problems.append(
+                    f"brakes.faults[{i}].wheel: must be < {k} (wheels of robot {f.robot}), got {f.wheel}"
+                )
+            tmax = self.robots[f.robot].layout.max_brake_torque
+            if f.value > tmax:
+                problems.append(
+                    f"brakes.faults[{i}].value: must be <= max_brake_torque of robot {f.robot} ({tmax!r}),"
+                    f" got {f.value!r}"
+                )
+        for i, r in enumerate(self.robots):
+            try:
+                _omni_robot(r.layout)
+            except ValueError as e:
+                problems.append(f"robots[{i}].layout.{e}")
+        if problems:
+            raise ValueError(_CROSS_MARK + "\n".join(problems))
+        return self
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> Scenario:
+        """A copy with some values replaced, re-validated.
+
+        Parameters
+        ----------
+        overrides : mapping of str to value
+            Dotted key paths, with ``[i]`` for one list item or ``[*]`` for all of them:
+            ``{"human.speed": 0.4, "robots[*].mass": 15, "robots[0].attachment": [0, 0.3]}``.
+
+        Raises
+        ------
+        ScenarioError
+            On a path that does not lead anywhere, or a value the schema rejects.
+        """
+        data = self.model_dump(mode="python")
+        problems: list[str] = []
+        for key, value in overrides.items():
+            try:
+                _set_path(data, _parse_key(key), value)
+            except _OverrideError as e:
+                problems.append(f"override {key!r}: {e}")
+        if problems:
+            raise ScenarioError(problems)
+        return scenario_from_dict(data)
+
+
+_CROSS_MARK = "\x00cross\x00"
+_DISCRIMINATED = {"human": "model", "path": "kind"}
+
+
+def _controller_names() -> list[str]:
+    try:
+        from passivebot.control import CONTROLLERS
+    except ImportError:  # TEMP until control/ lands
+        return ["distributed", "free", "nondistributed"]
+    return sorted(CONTROLLERS)
+
+
+def _omni_robot(layout: LayoutSpec) -> Any:
+    from passivebot.kinematics import OmniRobot
+
+    return OmniRobot(
+        wheel_angles=tuple(math.radians(a) for a in layout.wheel_angles_deg),
+        wheel_radius=layout.wheel_radius,
+        wheel_distance=layout.wheel_distance,
+        max_brake_torque=layout.max_brake_torque,
+        speed_eps=layout.speed_eps,
+    )
+
+
+# --- error formatting ---------------------------------------------------------------------
+
+
+def _fmt(value: Any) -> str:
+    """A bad value as it would be written in YAML, short."""
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif value is None:
+        text = "null"
+    elif isinstance(value, float | int):
+        text = repr(value)
+    elif isinstance(value, str):
+        text = repr(value)
+    else:
+        try:
+            text = json.dumps(value, default=repr)
+        except (TypeError, ValueError):
+            text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _key_path(loc: Sequence[int | str]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + part
+    return out or "top level"
+
+
+def _clean_loc(loc: tuple[int | str, ...]) -> tuple[int | str, ...]:
+    # pydantic puts the tag of a discriminated union into loc ('human', 'pusher', 'speed'):
+    # the user never wrote that level, so drop it.
+    if len(loc) >= 2 and loc[0] in _DISCRIMINATED and isinstance(loc[1], str) and loc[1].islower():
+        tags = {"human": ("pusher", "steering", "recorded"), "path": ("paper", "slalom", "loop", "line", "waypoints")}
+        if loc[1] in tags[str(loc[0])]:
+            return (loc[0], *loc[2:])
+    return loc
+
+
+def _message(err: Mapping[str, Any]) -> tuple[tuple[int | str, ...], str]:
+    """(cleaned loc, message) for one pydantic error."""
+    loc = _clean_loc(tuple(err["loc"]))
+    kind = err["type"]
+    ctx = err.get("ctx", {}) or {}
+    got = _fmt(err.get("input"))
+    if kind == "extra_forbidden":
+        return loc, "unknown key"
+    if kind == "missing":
+        return loc, "required key is missing"
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}[kind]
+        bound = next(iter(ctx.values()))
+        return loc, f"must be {op} {_fmt(bound).removesuffix('.0')}, got {got}"
+    if kind == "finite_number":
+        return loc, f"must be finite, got {got}"
+    if kind in ("float_type", "float_parsing"):
+        return loc, f"must be a number, got {got}"
+    if kind in ("int_type", "int_parsing", "int_from_float"):
+        return loc, f"must be an integer, got {got}"
+    if kind in ("string_type",):
+        return loc, f"must be a string, got {got}"
+    if kind in ("tuple_type", "list_type"):
+        return loc, f"must be a list, got {got}"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        return loc, f"must be a mapping, got {got}"
+    if kind == "literal_error":
+        return loc, f"must be one of {ctx.get('expected', '?')}, got {got}"
+    if kind == "union_tag_invalid":
+        disc = _DISCRIMINATED.get(str(loc[-1]), "kind") if loc else "kind"
+        return (*loc, disc), f"must be one of {ctx.get('expected_tags', '?')}, got {_fmt(ctx.get('tag'))}"
+    if kind == "union_tag_not_found":
+        disc = _DISCRIMINATED.get(str(loc[-1]), "kind") if loc else "kind"
+        return (*loc, disc), "required key is missing"
+    if kind == "too_short":
+        n = ctx.get("min_length")
+        return loc, f"must have at least {n} item{'s' if n != 1 else ''}, got {got}"
+    if kind == "too_long":
+        n = ctx.get("max_length")
+        return loc, f"must have at most {n} item{'s' if n != 1 else ''}, got {got}"
+    if kind == "value_error":
+        return loc, str(err["msg"]).removeprefix("Value error, ")
+    msg = str(err["msg"])
+    return loc, f"{msg[:1].lower()}{msg[1:]}, got {got}"
+
+
+def _problems_from_validation_error(exc: ValidationError) -> list[str]:
+    """One line per problem, ``key.path[i].name: message, got value``."""
+    errors = exc.errors()
+    messages = [_message(e) for e in errors]
+    locs = [m[0] for m in messages]
+    problems: list[str] = []
+    for (loc, msg), err in zip(messages, errors, strict=True):
+        if msg.startswith(_CROSS_MARK):
+            problems.extend(msg.removeprefix(_CROSS_MARK).split("\n"))
+            continue
+        # A tuple whose item failed also reports "too short" (the item was dropped): once is enough.
+        if err["type"] in ("too_short", "too_long") and any(
+            len(o) > len(loc) and o[: len(loc)] == loc for o in locs
+        ):
+            continue
+        problems.append(f"{_key_path(loc)}: {msg}")
+    return problems
+
+
+# --- loading ------------------------------------------------------------------------------
+
+
+def scenario_from_dict(data: Any) -> Scenario:
+    """Validate a mapping (as read from YAML) into a :class:`Scenario`.
+
+    Raises
+    ------
+    ScenarioError
+        Listing every problem, one line each.
+    """
+    if not isinstance(data, Mapping):
+        raise ScenarioError([f"top level: must be a mapping of keys, got {type(data).__name__} {_fmt(data)}"])
+    try:
+        return Scenario.model_validate(dict(data))
+    except ValidationError as exc:
+        raise ScenarioError(_problems_from_validation_error(exc)) from None
+
+
+def _scenarios_dir() -> Any:
+    return resources.files("passivebot").joinpath("scenarios")
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the scenarios shipped with the package, sorted."""
+    return sorted(p.name.removesuffix(".yaml") for p in _scenarios_dir().iterdir() if p.name.endswith(".yaml"))
+
+
+def _parse_yaml(text: str, source: str) -> Any:
+    if not text.strip():
+        raise ScenarioError([f"{source}: file is empty"])
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        problem = getattr(exc, "problem", None) or str(exc)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ScenarioError([f"{source}: YAML syntax error{where}: {problem}"]) from None
+    if data is None:
+        raise ScenarioError([f"{source}: file is empty"])
+    if not isinstance(data, Mapping):
+        raise ScenarioError([f"{source}: top level must be a mapping of keys, got {type(data).__name__}"])
+    return data
+
+
+def load_scenario(name_or_path: str | FsPath) -> Scenario:
+    """Load a built-in scenario by name, or a YAML file by path.
+
+    Parameters
+    ----------
+    name_or_path : str or pathlib.Path
+        A built-in name (see :func:`builtin_scenarios`) or the path of a YAML file.
+
+    Raises
+    ------
+    ScenarioError
+        On an unknown name, an unreadable, binary, empty or malformed file, or invalid content.
+    """
+    path = FsPath(name_or_path)
+    text: str
+    source = str(name_or_path)
+    looks_like_file = isinstance(name_or_path, FsPath) or path.suffix in (".yaml", ".yml") or "/" in source
+    if looks_like_file or path.exists():
+        try:
+            raw = path.read_bytes()
+        except OSError as exc:
+            raise ScenarioError([f"{source}: cannot read: {exc.strerror or exc}"]) from None
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ScenarioError([f"{source}: not a text file (invalid UTF-8 at byte {exc.start})"]) from None
+        if "\x00" in text:
+            raise ScenarioError([f"{source}: not a text file (contains NUL bytes)"])
+    else:
+        names = builtin_scenarios()
+        if source not in names:
+            raise ScenarioError(
+                [f"{source!r}: no such file and no such built-in scenario (built-ins: {', '.join(names)})"]
+            )
+        text = _scenarios_dir().joinpath(f"{source}.yaml").read_text(encoding="utf-8")
+    return scenario_from_dict(_parse_yaml(text, source))
+
+
+def scenario_to_yaml(scenario: Scenario) -> str:
+    """The scenario as YAML text; ``load`` of it gives an equal scenario."""
+    data = scenario.model_dump(mode="json")
+    return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, allow_unicode=True)
+
+
+# --- overrides ----------------------------------------------------------------------------
+
+
+class _OverrideError(Exception):
+    pass
+
+
+_KEY_PART = re.compile(r"^(?P<name>[A-Za-z_][A-Za-z0-9_]*)(?P<idx>(\[(\d+|\*)\])*)$")
+
+
+def _parse_key(key: str) -> list[str | int]:
+    """``"robots[*].layout.mass"`` → ``["robots", "*", "layout", "mass"]`` ("*" = every item)."""
+    parts: list[str | int] = []
+    for token in key.split("."):
+        m = _KEY_PART.match(token)
+        if m is None:
+            raise _OverrideError(f"not a key path (use name.name[i].name), bad part {token!r}")
+        parts.append(m["name"])
+        for idx in re.findall(r"\[(\d+|\*)\]", m["idx"]):
+            parts.append("*" if idx == "*" else int(idx))
+    return parts
+
+
+def _set_path(node: Any, parts: Sequence[str | int], value: Any) -> None:
+    head, rest = parts[0], parts[1:]
+    if isinstance(head, int) or head == "*":
+        if not isinstance(node, list | tuple):
+            raise _OverrideError(f"[{head}] used on a value that is not a list")
+        items = list(range(len(node))) if head == "*" else [head]
+        for i in items:
+            if not isinstance(i, int) or i >= len(node):
+                raise _OverrideError(f"index {i} out of range (the list has {len(node)} items)")
+            if isinstance(node, tuple):
+                raise _OverrideError("cannot change an item of a fixed pair; set the whole list")
+            if rest:
+                _set_path(node[i], rest, value)
+            else:
+                node[i] = value
+        return
+    if not isinstance(node, dict):
+        raise _OverrideError(f"{head!r} used on a value that is not a mapping")
+    if not rest:
+        node[head] = value
+        return
+    if head not in node or node[head] is None:
+        raise _OverrideError(f"no key {head!r} here")
+    child = node[head]
+    if isinstance(child, tuple) and child and isinstance(child[0], dict):
+        child = list(child)  # lists of mappings (robots, faults) dump as tuples
+        node[head] = child
+    _set_path(child, rest, value)
+
+
+# --- builders -----------------------------------------------------------------------------
+
+
+def initial_object_pose(scenario: Scenario, path: Path) -> np.ndarray:
+    """Start pose ``(x, y, theta)`` of the object, world frame: path start plus the offset.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    path : passivebot.path.Path
+        The path built by :func:`build_path`.
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        m, m, rad.
+    """
+    p0 = np.asarray(path.point(0.0), dtype=float)
+    h0 = float(path.heading(0.0))
+    off = np.asarray(scenario.initial_offset.position, dtype=float)
+    c, s = math.cos(h0), math.sin(h0)
+    p = p0 + np.array([c * off[0] - s * off[1], s * off[0] + c * off[1]])
+    return np.array([p[0], p[1], h0 + math.radians(scenario.initial_offset.heading_deg)])
+
+
+def build_plant_params(scenario: Scenario) -> PlantParams:
+    """The plant's parameters for a scenario (robots, object, the human's handle, imperfections).
+
+    Returns
+    -------
+    passivebot.plant.PlantParams
+    """
+    from passivebot.plant import BrakeFailure, ObjectParams, PlantParams, RobotParams, SensorParams
+
+    s = scenario
+    robots = tuple(
+        RobotParams(
+            robot=_omni_robot(r.layout),
+            mass=r.mass,
+            inertia=r.yaw_inertia,
+            wheel_inertia=r.wheel_inertia,
+            rolling_resistance=r.rolling_resistance,
+            joint_friction=r.joint_friction,
+        )
+        for r in s.robots
+    )
+    obj = ObjectParams(mass=s.object.mass, inertia=s.object.inertia, size=s.object.size)  # type: ignore[arg-type]
+    sensors = SensorParams(
+        encoder_counts=s.sensors.encoder_counts,
+        joint_encoder_counts=s.sensors.joint_encoder_counts,
+        wheel_speed_noise=s.sensors.wheel_speed_noise_std,
+        joint_angle_noise=s.sensors.joint_angle_noise_std,
+        odometry_increment_noise=s.sensors.odometry_increment_noise_std,
+        odometry_radius_error=s.sensors.odometry_radius_error,
+    )
+    failures = tuple(
+        BrakeFailure(robot=f.robot, wheel=f.wheel, mode=f.mode, value=f.value, start_time=f.at)
+        for f in s.brakes.faults
+    )
+    return PlantParams(
+        object=obj,
+        robots=robots,
+        attachments=tuple((float(r.attachment[0]), float(r.attachment[1])) for r in s.robots),
+        handles=(tuple(s.human.handle),),  # type: ignore[arg-type]
+        dt=s.dt,
+        brake_time_constant=s.brakes.lag,
+        brake_failures=failures,
+        sensors=sensors,
+    )

@@ -1,0 +1,321 @@
+"""Scenario schema: exact error messages, built-ins, YAML round trip, overrides, builders."""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from passivebot.scenario import (
+    Scenario,
+    ScenarioError,
+    builtin_scenarios,
+    initial_object_pose,
+    load_scenario,
+    scenario_from_dict,
+    scenario_to_yaml,
+)
+
+BUILTINS = ["paper", "paper-inline", "single", "slalom", "three-robots"]
+
+
+def base() -> dict[str, Any]:
+    """A minimal valid scenario as a plain dict."""
+    return {
+        "robots": [{"attachment": [0.0, 0.25]}, {"attachment": [0.0, -0.25]}],
+        "object": {"mass": 20.0, "size": [1.2, 0.6]},
+        "human": {"model": "pusher", "speed": 0.3},
+        "path": {"kind": "line", "length": 2.0},
+        "controller": {"name": "distributed", "kp": 200.0, "kd": 80.0},
+    }
+
+
+def problems(d: Any) -> list[str]:
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(d)
+    assert str(info.value) == "\n".join(info.value.problems)
+    assert isinstance(info.value, ValueError)
+    return info.value.problems
+
+
+def edited(path: str, value: Any) -> dict[str, Any]:
+    """base() with one key (dotted, [i] for list items) set to value."""
+    d = base()
+    node: Any = d
+    parts = path.replace("]", "").replace("[", ".").split(".")
+    for p in parts[:-1]:
+        node = node[int(p)] if p.isdigit() else node.setdefault(p, {})
+    last = parts[-1]
+    if last.isdigit():
+        node[int(last)] = value
+    else:
+        node[last] = value
+    return d
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("robots[1].mass", -3, "robots[1].mass: must be > 0, got -3"),
+        ("robots[0].mas", 1, "robots[0].mas: unknown key"),
+        ("robots[0].mass", "heavy", "robots[0].mass: must be a number, got 'heavy'"),
+        ("robots[0].mass", "12", "robots[0].mass: must be a number, got '12'"),
+        ("robots[0].mass", True, "robots[0].mass: must be a number, got true"),
+        ("object.mass", float("nan"), "object.mass: must be finite, got nan"),
+        ("object.mass", float("inf"), "object.mass: must be finite, got inf"),
+        ("human.speed", -0.1, "human.speed: must be > 0, got -0.1"),
+        ("human.model", "walker", "human.model: must be one of 'pusher', 'steering', 'recorded', got 'walker'"),
+        ("path.kind", "zigzag", "path.kind: must be one of 'paper', 'slalom', 'loop', 'line', 'waypoints', got 'zigzag'"),
+        ("path.length", 0, "path.length: must be > 0, got 0"),
+        ("robots[0].attachment", [1.0], "robots[0].attachment: must have at least 2 items, got [1.0]"),
+        ("robots[0].attachment", [1, 2, 3], "robots[0].attachment: must have at most 2 items, got [1, 2, 3]"),
+        ("robots[0].attachment", [0.0, float("nan")], "robots[0].attachment[1]: must be finite, got nan"),
+        ("robots[0].layout.wheel_radius", -0.05, "robots[0].layout.wheel_radius: must be > 0, got -0.05"),
+        ("dt", "fast", "dt: must be a number, got 'fast'"),
+        ("seed", 1.5, "seed: must be an integer, got 1.5"),
+        ("seed", -1, "seed: must be >= 0, got -1"),
+        ("sensors.wheel_speed_noise_std", -1.0, "sensors.wheel_speed_noise_std: must be >= 0, got -1.0"),
+        ("brakes.faults", [{"robot": 0, "wheel": 0, "mode": "melted"}],
+         "brakes.faults[0].mode: must be one of 'stuck_zero' or 'stuck_value', got 'melted'"),
+        ("robots", [], "robots: must have at least 1 item, got []"),
+        ("object", {"mass": 20.0}, "object: give either size [l, w] or inertia, not both or neither"),
+        ("controller", [1], "controller: must be a mapping, got [1]"),
+    ],
+)
+def test_one_bad_value_gives_one_exact_message(key: str, value: Any, message: str) -> None:
+    assert problems(edited(key, value)) == [message]
+
+
+def test_missing_required_keys_are_each_named() -> None:
+    d = base()
+    del d["object"]
+    del d["human"]["model"]
+    assert problems(d) == ["object: required key is missing", "human.model: required key is missing"]
+
+
+def test_several_problems_are_all_reported_in_order() -> None:
+    d = edited("robots[1].mass", -3)
+    d["robots"][0]["yaw_inertia"] = float("nan")
+    d["duration"] = -1
+    assert problems(d) == [
+        "robots[0].yaw_inertia: must be finite, got nan",
+        "robots[1].mass: must be > 0, got -3",
+        "duration: must be > 0, got -1",
+    ]
+
+
+def test_bad_fault_indices_name_the_fault() -> None:
+    d = base()
+    d["brakes"] = {
+        "faults": [
+            {"robot": 2, "wheel": 0, "mode": "stuck_zero"},
+            {"robot": 1, "wheel": 3, "mode": "stuck_zero"},
+            {"robot": 0, "wheel": 1, "mode": "stuck_value", "value": 9.0},
+        ]
+    }
+    assert problems(d) == [
+        "brakes.faults[0].robot: must be < 2 (the number of robots), got 2",
+        "brakes.faults[1].wheel: must be < 3 (wheels of robot 1), got 3",
+        "brakes.faults[2].value: must be <= max_brake_torque of robot 0 (5.6), got 9.0",
+    ]
+
+
+def test_unknown_controller_lists_the_registered_ones() -> None:
+    from passivebot.control import CONTROLLERS
+
+    msg = problems(edited("controller.name", "magic"))
+    assert msg == [f"controller.name: must be one of {', '.join(sorted(CONTROLLERS))}, got 'magic'"]
+
+
+def test_cross_field_checks() -> None:
+    d = base()
+    d["dt"] = 0.01
+    d["control_period"] = 0.005
+    d["record_rate"] = 1000.0
+    d["robots"][1]["layout"] = {"wheel_angles_deg": [0, 90, 180, 270]}
+    assert problems(d) == [
+        "control_period: must be >= dt (0.01), got 0.005",
+        "record_rate: must be <= 1/dt (100 Hz), got 1000.0",
+        "robots[1].layout.wheel_angles_deg: every robot must have 3 wheels like robots[0], got 4",
+    ]
+
+
+def test_singular_wheel_layout_is_rejected() -> None:
+    msg = problems(edited("robots[0].layout.wheel_angles_deg", [90, 90, 90]))
+    assert len(msg) == 1
+    assert msg[0].startswith("robots[0].layout.wheel_angles: layout ")
+    assert "singular" in msg[0]
+
+
+def test_recorded_human_checks_lengths_and_order() -> None:
+    d = edited("human", {"model": "recorded", "times": [0.0, 1.0], "forces": [[1, 0]]})
+    assert problems(d) == ["human: times and forces must have the same length, got 2 and 1"]
+    d = edited("human", {"model": "recorded", "times": [0.0, 0.0], "forces": [[1, 0], [2, 0]]})
+    assert problems(d) == ["human: times must increase strictly, got [0.0, 0.0]"]
+
+
+def test_top_level_must_be_a_mapping() -> None:
+    assert problems([1, 2]) == ["top level: must be a mapping of keys, got list [1, 2]"]
+
+
+# --- files --------------------------------------------------------------------------------
+
+
+def write(tmp_path: Path, text: str | bytes, name: str = "s.yaml") -> Path:
+    p = tmp_path / name
+    if isinstance(text, bytes):
+        p.write_bytes(text)
+    else:
+        p.write_text(text)
+    return p
+
+
+def load_problems(arg: Any) -> list[str]:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(arg)
+    return info.value.problems
+
+
+def test_yaml_syntax_error_names_the_line(tmp_path: Path) -> None:
+    p = write(tmp_path, "robots:\n  - attachment: [0, 0]\nobject: {mass: 20\nhuman: x\n")
+    (msg,) = load_problems(p)
+    assert msg.startswith(f"{p}: YAML syntax error at line 4, column ")
+    assert "expected ',' or '}'" in msg
+
+
+def test_empty_and_comment_only_files(tmp_path: Path) -> None:
+    p = write(tmp_path, "")
+    assert load_problems(p) == [f"{p}: file is empty"]
+    p = write(tmp_path, "# nothing here\n", "c.yaml")
+    assert load_problems(p) == [f"{p}: file is empty"]
+
+
+def test_non_mapping_file(tmp_path: Path) -> None:
+    p = write(tmp_path, "- 1\n- 2\n")
+    assert load_problems(p) == [f"{p}: top level must be a mapping of keys, got list"]
+
+
+def test_binary_and_missing_files(tmp_path: Path) -> None:
+    p = write(tmp_path, b"\x89PNG\r\n\x1a\n\xff\xfe")
+    assert load_problems(p) == [f"{p}: not a text file (invalid UTF-8 at byte 0)"]
+    p = write(tmp_path, b"a: 1\x00\n", "nul.yaml")
+    assert load_problems(p) == [f"{p}: not a text file (contains NUL bytes)"]
+    missing = tmp_path / "nope.yaml"
+    assert load_problems(missing) == [f"{missing}: cannot read: No such file or directory"]
+
+
+def test_unknown_builtin_lists_the_valid_names() -> None:
+    assert load_problems("papre") == [
+        f"'papre': no such file and no such built-in scenario (built-ins: {', '.join(BUILTINS)})"
+    ]
+
+
+def test_file_with_a_bad_value_is_reported_like_a_dict(tmp_path: Path) -> None:
+    d = edited("robots[1].mass", -3)
+    p = write(tmp_path, yaml.safe_dump(d))
+    assert load_problems(p) == ["robots[1].mass: must be > 0, got -3"]
+
+
+# --- built-ins ----------------------------------------------------------------------------
+
+
+def test_builtin_names() -> None:
+    assert builtin_scenarios() == BUILTINS
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_builtin_loads_and_round_trips(name: str, tmp_path: Path) -> None:
+    s = load_scenario(name)
+    assert s.name == name
+    text = scenario_to_yaml(s)
+    assert scenario_from_dict(yaml.safe_load(text)) == s
+    p = write(tmp_path, text)
+    assert load_scenario(p) == s
+    # Every built-in starts off the path, so there is an error to correct.
+    assert np.hypot(*s.initial_offset.position) > 0
+
+
+def test_paper_arrangement_is_side_by_side_across_travel() -> None:
+    s = load_scenario("paper")
+    att = np.array([r.attachment for r in s.robots])
+    np.testing.assert_array_equal(att[:, 0], [0.0, 0.0])
+    assert att[0, 1] == -att[1, 1] > 0
+    inline = np.array([r.attachment for r in load_scenario("paper-inline").robots])
+    np.testing.assert_array_equal(inline[:, 1], [0.0, 0.0])
+    assert inline[0, 0] == -inline[1, 0] > 0
+    assert len(load_scenario("single").robots) == 1
+    assert len(load_scenario("three-robots").robots) == 3
+    assert load_scenario("slalom").path.kind == "slalom"
+
+
+def test_scenario_is_frozen() -> None:
+    s = load_scenario("paper")
+    with pytest.raises(ValueError, match="frozen"):
+        s.dt = 0.1  # type: ignore[misc]
+
+
+# --- overrides ----------------------------------------------------------------------------
+
+
+def test_overrides_set_values_and_wildcards() -> None:
+    s = load_scenario("paper")
+    t = s.with_overrides({"human.speed": 0.4, "robots[*].mass": 15, "robots[1].attachment": [0.0, -0.3]})
+    assert t.human.speed == 0.4  # type: ignore[union-attr]
+    assert [r.mass for r in t.robots] == [15.0, 15.0]
+    assert t.robots[1].attachment == (0.0, -0.3)
+    assert t.robots[0].attachment == s.robots[0].attachment
+    assert s.human.speed == 0.3  # type: ignore[union-attr]  # the original is untouched
+    # Equal to editing the dict by hand.
+    d = copy.deepcopy(s.model_dump(mode="json"))
+    d["human"]["speed"] = 0.4
+    for r in d["robots"]:
+        r["mass"] = 15
+    d["robots"][1]["attachment"] = [0.0, -0.3]
+    assert scenario_from_dict(d) == t
+
+
+def test_overrides_are_revalidated() -> None:
+    s = load_scenario("paper")
+    with pytest.raises(ScenarioError) as info:
+        s.with_overrides({"robots[*].mass": -1, "human.sped": 1.0})
+    assert info.value.problems == [
+        "robots[0].mass: must be > 0, got -1",
+        "robots[1].mass: must be > 0, got -1",
+        "human.sped: unknown key",
+    ]
+
+
+def test_bad_override_paths() -> None:
+    s = load_scenario("paper")
+    with pytest.raises(ScenarioError) as info:
+        s.with_overrides({"robots[5].mass": 1, "robots..mass": 1, "dt[0]": 1, "nothing.here": 2})
+    assert info.value.problems == [
+        "override 'robots[5].mass': index 5 out of range (the list has 2 items)",
+        "override 'robots..mass': not a key path (use name.name[i].name), bad part ''",
+        "override 'dt[0]': [0] used on a value that is not a list",
+        "override 'nothing.here': no key 'nothing' here",
+    ]
+
+
+# --- builders -----------------------------------------------------------------------------
+
+
+def test_initial_pose_applies_the_offset_in_the_path_start_frame() -> None:
+    from passivebot.scenario import build_path
+
+    d = base()
+    d["path"] = {"kind": "line", "length": 2.0, "heading_deg": 90.0}
+    d["initial_offset"] = {"position": [0.1, 0.05], "heading_deg": 10.0}
+    s = scenario_from_dict(d)
+    pose = initial_object_pose(s, build_path(s))
+    # Start heading +y: "along" is +y, "left" is -x.
+    np.testing.assert_allclose(pose, [-0.05, 0.1, math.radians(100.0)], atol=1e-12)
+
+
+def test_scenario_type() -> None:
+    assert isinstance(load_scenario("single"), Scenario)
