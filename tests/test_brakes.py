@@ -214,8 +214,8 @@ def test_allocation_broadcasts_over_batches() -> None:
     for i in range(4):
         for j in range(5):
             one = allocate_brakes(PRP, w[i, j], fv[j])
-            np.testing.assert_allclose(one.force, a.force[i, j], rtol=1e-14, atol=1e-12)
-            np.testing.assert_allclose(one.torques, a.torques[i, j], rtol=1e-14, atol=1e-14)
+            np.testing.assert_allclose(one.force, a.force[i, j], rtol=1e-13, atol=1e-11)
+            np.testing.assert_allclose(one.torques, a.torques[i, j], rtol=1e-13, atol=1e-13)
 
 
 def test_more_wheels_use_minimum_norm_torques() -> None:

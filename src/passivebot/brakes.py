@@ -16,6 +16,7 @@ tolerance beyond rounding). Results in the robot frame.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -181,8 +182,13 @@ def _convex_hull(points: FloatArray, scale: float) -> FloatArray:
     degenerate inputs that occur here on purpose (a segment, a single point).
     """
     tol = 1e-12 * scale
-    pts = np.unique(np.round(points / tol) * tol, axis=0) if len(points) else points
-    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
+    pts = points[np.lexsort((points[:, 1], points[:, 0]))]
+    if len(pts) > 1:  # drop near-duplicates (the same vertex reached from several box edges)
+        keep = [0]
+        for i in range(1, len(pts)):
+            if np.min(np.max(np.abs(pts[keep] - pts[i]), axis=1)) > tol:
+                keep.append(i)
+        pts = pts[keep]
     if len(pts) <= 2:
         return pts
 
@@ -353,6 +359,99 @@ def _min_norm_torques(robot: OmniRobot, wrench: FloatArray, lo: FloatArray, hi: 
     return np.clip(tau[int(np.argmin(norms))], lo, hi)
 
 
+@dataclass(frozen=True)
+class _Face:
+    """Precomputed polygon of one wheel-sign pattern (three wheels): vertices and edges."""
+
+    vertices: tuple[tuple[float, float], ...]
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+
+
+@lru_cache(maxsize=64)
+def _pattern_table(robot: OmniRobot) -> tuple[_Face, ...]:
+    """The polygon of each of the 3^k sign patterns (0 rest, 1 forward, 2 backward) of a robot.
+
+    The polygon depends on the wheel speeds only through their signs, so a control loop needs
+    no geometry at run time: it looks its polygon up.
+    """
+    a, _ = _force_map(robot)
+    tmax = robot.max_brake_torque
+    scale = tmax * float(np.max(np.abs(a)))
+    table = []
+    for pat in itertools.product((0, 1, 2), repeat=robot.n_wheels):
+        p = np.asarray(pat)
+        lo = np.where(p == 2, 0.0, -tmax)
+        hi = np.where(p == 1, 0.0, tmax)
+        poly = _convex_hull(_slice_vertices(robot, lo, hi) @ a.T, scale)
+        table.append(_Face(tuple((float(x), float(y)) for x, y in poly), tuple(lo), tuple(hi)))
+    return tuple(table)
+
+
+def _robot_cache(robot: OmniRobot) -> dict[str, object]:
+    """Per-robot constants, kept on the (immutable) robot: cheaper than hashing it per call."""
+    cache = robot.__dict__.get("_brakes_cache")
+    if cache is None:
+        a, _ = _force_map(robot)
+        cache = {
+            "table": _pattern_table(robot),
+            "g": _zero_moment_map(robot),
+            "a": a,
+            "scale": robot.max_brake_torque / min(robot.radii),
+        }
+        robot.__dict__["_brakes_cache"] = cache
+    return cache
+
+
+def _allocate_one(robot: OmniRobot, w: FloatArray, fv: FloatArray) -> Allocation:
+    """One three-wheel problem in plain floats: the control-loop path (no array overhead)."""
+    cache = _robot_cache(robot)
+    eps = robot.speed_eps
+    idx = 0
+    for x in w.tolist():
+        idx = 3 * idx + (1 if x > eps else 2 if x < -eps else 0)
+    face = cache["table"][idx]  # type: ignore[index]
+    px, py = float(fv[0]), float(fv[1])
+    verts = face.vertices
+    m = len(verts)
+    tol = 1e-12 * cache["scale"]  # type: ignore[operator]
+    inside = False
+    if m >= 3:
+        inside = True
+        for i in range(m):
+            ax, ay = verts[i]
+            bx, by = verts[(i + 1) % m]
+            ex, ey = bx - ax, by - ay
+            if ex * (py - ay) - ey * (px - ax) < -tol * (abs(ex) + abs(ey)):
+                inside = False
+                break
+    if inside:
+        fx, fy = px, py
+    elif m == 1:
+        fx, fy = verts[0]
+        inside = (fx - px) ** 2 + (fy - py) ** 2 <= tol * tol
+    else:
+        best = math.inf
+        fx = fy = 0.0
+        for i in range(m if m >= 3 else 1):
+            ax, ay = verts[i]
+            bx, by = verts[(i + 1) % m]
+            ex, ey = bx - ax, by - ay
+            t = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
+            t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t
+            qx, qy = ax + t * ex, ay + t * ey
+            d = (qx - px) ** 2 + (qy - py) ** 2
+            if d < best:
+                best, fx, fy = d, qx, qy
+        inside = best <= tol * tol
+    g: FloatArray = cache["g"]  # type: ignore[assignment]
+    a: FloatArray = cache["a"]  # type: ignore[assignment]
+    tau = np.minimum(np.maximum(g @ np.array([fx, fy]), face.lo), face.hi) + 0.0
+    force = a @ tau
+    return Allocation(force=force, assist=fv - force, torques=tau, commands=np.abs(tau),
+                      feasible=np.asarray(inside))
+
+
 def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: ArrayLike) -> Allocation:
     """Brake torques for a virtual force, as close to it as the brakes allow (eq. 10).
 
@@ -394,6 +493,8 @@ def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: Ar
             f"wheel_speeds' {w.shape[:-1]}"
         ) from None
     k = robot.n_wheels
+    if k == 3 and shape == ():
+        return _allocate_one(robot, w, fv)
     wb = np.broadcast_to(w, (*shape, k)).reshape(-1, k)
     fb = np.broadcast_to(fv, (*shape, 2)).reshape(-1, 2)
     lo, hi = torque_bounds(robot, wb)
