@@ -1,0 +1,1 @@
+"""passivebot benchmarks: `make bench` (python -m bench) runs them all."""
