@@ -41,7 +41,7 @@ from passivebot.plotting import (
     table1_wheel_signs,
 )
 from passivebot.plotting import animation as anim
-from passivebot.plotting.figures import new_figure, wrap_angle
+from passivebot.plotting.figures import new_figure, scenario_value, wrap_angle
 
 PRP = OmniRobot()
 
@@ -91,6 +91,7 @@ def make_result(controller: str = "distributed", *, T: int = 61, wobble: float =
         t=t,
         object_pose=obj,
         desired_pose=desired,
+        orientation_error=wrap_angle(theta - theta_d),
         robot_pose=robot_pose,
         wheel_speeds=speeds,
         brake_commands=alloc.commands,
@@ -143,9 +144,18 @@ def test_save_figure_rejects_unknown_format(tmp_path: Path) -> None:
 # --------------------------------------------------------------------------- Figs. 10–12
 
 
-def test_orientation_error_is_wrapped_difference_in_degrees(res: Any) -> None:
+def test_orientation_error_is_the_recorded_error_in_degrees(res: Any) -> None:
     # Actual - desired = 0.02 sin 2t rad by construction, although both headings wrap at +-pi.
     np.testing.assert_allclose(orientation_error_deg(res), np.degrees(0.02 * np.sin(2 * res.t)), atol=1e-9)
+
+
+def test_scenario_value_reads_dicts_and_models() -> None:
+    d = SimpleNamespace(scenario={"robots": [{"layout": {"wheel_radius": 0.07}}], "object": {"size": [1.2, 0.6]}})
+    assert scenario_value(d, "robots", 0, "layout", "wheel_radius") == 0.07
+    assert scenario_value(d, "robots", 3, "layout") is None
+    assert scenario_value(d, "human", "handle") is None
+    m = SimpleNamespace(scenario=SimpleNamespace(object=SimpleNamespace(size=(2.0, 1.0))))
+    assert scenario_value(m, "object", "size") == (2.0, 1.0)
 
 
 def test_fig12_plots_the_orientation_error_of_each_controller(res: Any) -> None:
@@ -253,6 +263,9 @@ def test_robots_of_builds_layouts_from_the_scenario(res: Any) -> None:
     got = robots_of(r)
     assert len(got) == 2
     np.testing.assert_allclose(got[0].wheel_jacobian, PRP.wheel_jacobian, atol=1e-12)
+    # A saved result holds the scenario as a JSON dict, lists instead of tuples.
+    r.scenario = {"robots": [{"layout": {**vars(layout), "wheel_angles_deg": [90.0, 210.0, 330.0]}}] * 2}
+    assert robots_of(r) == got
     r.scenario = None
     with pytest.raises(ValueError, match=r"^robots: cannot find the robot layouts of this result"):
         robots_of(r)
@@ -322,7 +335,7 @@ def test_frame_indices_spread_over_the_run() -> None:
 
 def test_object_outline_from_scenario_size_else_from_attachments(res: Any) -> None:
     assert anim.object_outline(res) == pytest.approx((0.6, 1.1))
-    r = SimpleNamespace(**{**vars(res), "scenario": SimpleNamespace(object=SimpleNamespace(size=(1.2, 0.6)))})
+    r = SimpleNamespace(**{**vars(res), "scenario": {"object": {"size": [1.2, 0.6]}}})
     assert anim.object_outline(r) == (1.2, 0.6)
 
 

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from passivebot.kinematics import OmniRobot, rot2
-from passivebot.plotting.figures import ResultLike, new_figure, robots_of
+from passivebot.plotting.figures import ResultLike, new_figure, robots_of, scenario_value
 
 __all__ = [
     "ANIMATION_SUFFIXES",
@@ -72,7 +72,7 @@ def object_outline(result: ResultLike) -> tuple[float, float]:
     Taken from the scenario's ``object.size`` when it is given; otherwise the bounding box of
     the attachment points grown by 0.3 m each way (the object at least spans its robots).
     """
-    size = getattr(getattr(getattr(result, "scenario", None), "object", None), "size", None)
+    size = scenario_value(result, "object", "size")
     if isinstance(size, Sequence) and len(size) == 2 and all(isinstance(v, int | float) and v > 0 for v in size):
         return float(size[0]), float(size[1])
     att = np.asarray(result.attachments, dtype=float)
@@ -82,7 +82,7 @@ def object_outline(result: ResultLike) -> tuple[float, float]:
 
 def human_handle(result: ResultLike) -> FloatArray:
     """The human's handle point, object frame, m, shape (2,); the representative point if unknown."""
-    handle = getattr(getattr(getattr(result, "scenario", None), "human", None), "handle", None)
+    handle = scenario_value(result, "human", "handle")
     if isinstance(handle, Sequence) and len(handle) == 2:
         return np.asarray(handle, dtype=float)
     return np.zeros(2)

@@ -49,6 +49,7 @@ __all__ = [
     "polygon_atlas",
     "robots_of",
     "save_figure",
+    "scenario_value",
     "table1_wheel_signs",
     "wrap_angle",
 ]
@@ -98,6 +99,10 @@ class ResultLike(Protocol):
         """Human force (T, 2), world, N."""
 
     @property
+    def orientation_error(self) -> FloatArray:
+        """Object heading minus desired heading, wrapped, (T,), rad."""
+
+    @property
     def virtual_force(self) -> FloatArray:
         """Virtual force of each robot (T, n, 2), world, N."""
 
@@ -127,7 +132,7 @@ class ResultLike(Protocol):
 
     @property
     def scenario(self) -> Any:
-        """The scenario that produced the result."""
+        """The scenario that produced the result (a dict or a ``Scenario``)."""
 
 
 # --------------------------------------------------------------------------- helpers
@@ -140,22 +145,45 @@ def wrap_angle(angle: ArrayLike) -> FloatArray:
 
 
 def orientation_error_deg(result: ResultLike) -> FloatArray:
-    """Orientation error of the object, actual minus desired, wrapped, degrees, shape (T,).
+    """The recorded orientation error (actual minus desired heading, wrapped), degrees, (T,).
 
     The quantity of the paper's Fig. 12.
     """
-    err = wrap_angle(np.asarray(result.object_pose)[:, 2] - np.asarray(result.desired_pose)[:, 2])
-    return np.degrees(err)
+    return np.degrees(np.asarray(result.orientation_error, dtype=float))
+
+
+def scenario_value(result: ResultLike, *keys: str | int) -> Any:
+    """``result.scenario[k1][k2]…``, or None where the path does not exist.
+
+    A saved result holds its scenario as a JSON dict, a fresh one may hold a model: both work
+    (keys are tried as mapping keys, sequence indices, then attributes).
+    """
+    node: Any = getattr(result, "scenario", None)
+    for key in keys:
+        if node is None:
+            return None
+        if isinstance(key, int):
+            node = node[key] if isinstance(node, Sequence) and -len(node) <= key < len(node) else None
+        elif isinstance(node, Mapping):
+            node = node.get(key)
+        else:
+            node = getattr(node, key, None)
+    return node
 
 
 def _robot_from_layout(layout: Any) -> OmniRobot:
-    """An OmniRobot from a scenario ``LayoutSpec`` (angles in degrees there, radians here)."""
+    """An OmniRobot from a scenario layout (``LayoutSpec`` or its dict; degrees there, radians here)."""
+
+    def get(key: str) -> Any:
+        value = layout[key] if isinstance(layout, Mapping) else getattr(layout, key)
+        return tuple(value) if isinstance(value, list) else value
+
     return OmniRobot(
-        wheel_angles=tuple(math.radians(a) for a in layout.wheel_angles_deg),
-        wheel_radius=layout.wheel_radius,
-        wheel_distance=layout.wheel_distance,
-        max_brake_torque=layout.max_brake_torque,
-        speed_eps=layout.speed_eps,
+        wheel_angles=tuple(math.radians(a) for a in get("wheel_angles_deg")),
+        wheel_radius=get("wheel_radius"),
+        wheel_distance=get("wheel_distance"),
+        max_brake_torque=get("max_brake_torque"),
+        speed_eps=get("speed_eps"),
     )
 
 
@@ -163,7 +191,8 @@ def robots_of(result: ResultLike) -> tuple[OmniRobot, ...]:
     """The robot layouts of a result: one :class:`OmniRobot` per robot.
 
     Taken from ``result.robots`` when it holds ``OmniRobot`` instances, else built from the
-    scenario's ``robots[i].layout`` (``passivebot.scenario.LayoutSpec``). The figures that need
+    scenario's ``robots[i].layout`` (``passivebot.scenario.LayoutSpec``, or its dict in a
+    saved result). The figures that need
     a layout also take an explicit ``robots=`` argument, which wins.
 
     Raises
@@ -182,10 +211,12 @@ def robots_of(result: ResultLike) -> tuple[OmniRobot, ...]:
     else:
         layouts = ()
     if not layouts:
-        specs = getattr(getattr(result, "scenario", None), "robots", None)
+        specs = scenario_value(result, "robots")
         try:
-            layouts = tuple(_robot_from_layout(spec.layout) for spec in specs)  # type: ignore[union-attr]
-        except (AttributeError, TypeError):
+            layouts = tuple(
+                _robot_from_layout(scenario_value(result, "robots", i, "layout")) for i in range(len(specs))
+            )
+        except (AttributeError, TypeError, KeyError):
             raise ValueError(
                 f"robots: cannot find the robot layouts of this result (controller {result.controller!r}); "
                 "pass robots= explicitly"
