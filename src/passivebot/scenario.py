@@ -187,31 +187,34 @@ HumanSpec = Annotated[PusherSpec | SteeringSpec | RecordedSpec, Field(discrimina
 
 
 class _PathBase(_Model):
-    orientation: Literal["tangent", "fixed"] = "tangent"
+    # Desired object heading: the path tangent (the paper's choice) plus a constant offset.
+    orientation_offset_deg: Real = 0.0
 
 
 class PaperPathSpec(_PathBase):
-    """Our stand-in for Fig. 9: straight, 90° left arc, straight."""
+    """Our stand-in for Fig. 9 (:func:`passivebot.path.paper_path`): 1.5 m straight, 90° left
+    arc of radius 1.5 m, 1.5 m straight."""
 
     kind: Literal["paper"]
-    straight: Positive = 1.5
-    radius: Positive = 1.5
 
 
 class SlalomPathSpec(_PathBase):
-    """An S-shaped path along +x."""
+    """An S-shaped path of alternating arcs (:func:`passivebot.path.slalom_path`)."""
 
     kind: Literal["slalom"]
-    length: Positive = 5.0
-    amplitude: Positive = 0.5
-    periods: Positive = 1.0
+    radius: Positive = 1.0
+    turn_deg: Annotated[float, Field(strict=True, gt=0, le=90)] = 45.0
+    n_bends: Annotated[int, Field(strict=True, ge=2)] = 4
+    lead: NonNegative = 0.6
 
 
 class LoopPathSpec(_PathBase):
-    """A closed loop (a circle started at its bottom, heading +x)."""
+    """A closed rounded rectangle (:func:`passivebot.path.loop_path`)."""
 
     kind: Literal["loop"]
-    radius: Positive = 1.5
+    width: Positive = 3.0
+    height: Positive = 2.0
+    corner_radius: Positive = 0.5
 
 
 class LinePathSpec(_PathBase):
@@ -223,10 +226,12 @@ class LinePathSpec(_PathBase):
 
 
 class WaypointsPathSpec(_PathBase):
-    """A smooth path through waypoints (world frame, m)."""
+    """A polyline through waypoints (world frame, m), corners optionally rounded
+    (:func:`passivebot.path.from_waypoints`)."""
 
     kind: Literal["waypoints"]
     points: tuple[Vec2, ...] = Field(min_length=2)
+    corner_radius: Positive | None = None
 
 
 PathSpec = Annotated[
@@ -241,6 +246,8 @@ class ControllerSpec(_Model):
     name: str = "distributed"
     kp: Positive = 200.0
     kd: NonNegative = 80.0
+    # A robot slower than this counts as at rest (able) in the feasibility test of eq. 18, m/s.
+    v_eps: NonNegative = 0.001
 
 
 class SensorsSpec(_Model):
@@ -388,10 +395,8 @@ _DISCRIMINATED = {"human": "model", "path": "kind"}
 
 
 def _controller_names() -> list[str]:
-    try:
-        from passivebot.control import CONTROLLERS
-    except ImportError:  # TEMP until control/ lands
-        return ["distributed", "free", "nondistributed"]
+    from passivebot.control import CONTROLLERS
+
     return sorted(CONTROLLERS)
 
 
@@ -723,4 +728,77 @@ def build_plant_params(scenario: Scenario) -> PlantParams:
         brake_time_constant=s.brakes.lag,
         brake_failures=failures,
         sensors=sensors,
+    )
+
+
+def build_path(scenario: Scenario) -> Path:
+    """The desired path of the representative point.
+
+    Returns
+    -------
+    passivebot.path.Path
+    """
+    from passivebot import path as pth
+
+    spec = scenario.path
+    if isinstance(spec, PaperPathSpec):
+        return pth.paper_path()
+    if isinstance(spec, SlalomPathSpec):
+        return pth.slalom_path(
+            radius=spec.radius, turn=math.radians(spec.turn_deg), n_bends=spec.n_bends, lead=spec.lead
+        )
+    if isinstance(spec, LoopPathSpec):
+        return pth.loop_path(width=spec.width, height=spec.height, corner_radius=spec.corner_radius)
+    if isinstance(spec, LinePathSpec):
+        h = math.radians(spec.heading_deg)
+        return pth.Line((0.0, 0.0), (spec.length * math.cos(h), spec.length * math.sin(h)))
+    return pth.from_waypoints(np.asarray(spec.points, dtype=float), corner_radius=spec.corner_radius)
+
+
+class _TangentOffset:
+    """Desired heading = path tangent + a constant offset (``heading(s)``, ``rate(s)``, rad, rad/m)."""
+
+    def __init__(self, path: Path, offset: float) -> None:
+        self._path = path
+        self._offset = offset
+
+    def heading(self, s: Any) -> Any:
+        return self._path.heading(s) + self._offset
+
+    def rate(self, s: Any) -> Any:
+        return self._path.curvature(s)
+
+
+def build_plan(scenario: Scenario, controller_name: str | None = None, *, path: Path | None = None) -> Plan:
+    """The plan every robot knows in advance: layouts, attachments, path, gains, period.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller_name : str, optional
+        Unused by the plan itself (every controller shares it); accepted so the call reads
+        like the run it prepares, and checked against the registry.
+    path : passivebot.path.Path, optional
+        The scenario's path if already built (default: :func:`build_path`).
+
+    Returns
+    -------
+    passivebot.control.Plan
+    """
+    from passivebot.control import CONTROLLERS, Plan
+
+    if controller_name is not None and controller_name not in CONTROLLERS:
+        raise ValueError(f"controller: must be one of {', '.join(sorted(CONTROLLERS))}, got {controller_name!r}")
+    p = build_path(scenario) if path is None else path
+    offset = math.radians(scenario.path.orientation_offset_deg)
+    c = scenario.controller
+    return Plan(
+        robots=tuple(_omni_robot(r.layout) for r in scenario.robots),
+        attachments=np.array([r.attachment for r in scenario.robots], dtype=float),
+        path=p,
+        kp=c.kp * np.eye(2),
+        kd=c.kd * np.eye(2),
+        orientation=None if offset == 0.0 else _TangentOffset(p, offset),
+        control_period=scenario.control_period,
+        v_eps=c.v_eps,
     )

@@ -15,8 +15,6 @@ human:
   max_force: 40.0
 path:
   kind: paper
-  straight: 1.5
-  radius: 1.5
 controller:
   name: distributed
   kp: 200.0

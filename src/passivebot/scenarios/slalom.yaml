@@ -16,9 +16,10 @@ human:
   max_force: 60.0
 path:
   kind: slalom
-  length: 5.0
-  amplitude: 0.5
-  periods: 1.0
+  radius: 1.0
+  turn_deg: 45.0
+  n_bends: 4
+  lead: 0.6
 controller:
   name: distributed
   kp: 200.0

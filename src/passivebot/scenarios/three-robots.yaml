@@ -16,8 +16,6 @@ human:
   max_force: 80.0
 path:
   kind: paper
-  straight: 1.5
-  radius: 2.0
 controller:
   name: distributed
   kp: 200.0
