@@ -1,0 +1,115 @@
+"""The demo behind ``make demo``: the paper's experiment, both arrangements, every controller.
+
+``python -m passivebot.demo --out results`` does what these commands would, in one process:
+
+* ``passivebot compare paper --out results/paper`` and the same for ``paper-inline``
+  (results, Figs. 10–12, ``metrics.md`` / ``metrics.json`` per arrangement);
+* the PRP's feasible force polygons of Table I's motion types (``results/polygon_atlas.*``);
+* an animation of the paper run with the distributed controller (``results/paper/animation.mp4``,
+  a GIF if ffmpeg is missing);
+* ``results/metrics.md`` with both arrangements' tables, also printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+__all__ = ["SCENARIOS", "main", "run_demo"]
+
+#: The two arrangements of the paper's experiment the demo compares.
+SCENARIOS: tuple[str, ...] = ("paper", "paper-inline")
+
+
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m passivebot.demo", description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, default=Path("results"), help="output directory (default: results)")
+    p.add_argument("--jobs", type=int, default=2, help="simulations in parallel (default: 2, one per core)")
+    p.add_argument("--frames", type=int, default=150, help="animation frames (default: 150)")
+    p.add_argument("--fps", type=float, default=20.0, help="animation frames per second (default: 20)")
+    p.add_argument("--duration", type=float, default=None, help="override every scenario's duration, s")
+    p.add_argument("--controllers", default=None, help="comma-separated controllers (default: all)")
+    return p.parse_args(argv)
+
+
+def run_demo(
+    out: Path,
+    *,
+    jobs: int = 2,
+    frames: int = 150,
+    fps: float = 20.0,
+    duration: float | None = None,
+    controllers: str | None = None,
+) -> Path:
+    """Run the demo into ``out``; return the path of the combined ``metrics.md``."""
+    from passivebot.cli import (
+        load_with_overrides,
+        metrics_markdown,
+        metrics_table,
+        parse_controllers,
+        run_controllers,
+        stdout_console,
+        write_outputs,
+    )
+    from passivebot.plotting import animate, polygon_atlas, robots_of
+
+    names = parse_controllers(controllers)
+    console = stdout_console()
+    sections = ["# passivebot demo: controllers compared on the paper's experiment\n"]
+    paper_results = None
+    for scen_name in SCENARIOS:
+        t0 = time.perf_counter()
+        scenario = load_with_overrides(scen_name, duration)
+        results = run_controllers(scenario, names, jobs=jobs)
+        write_outputs(results, out / scen_name, single=False)
+        metrics = {c: r.metrics for c, r in results.items()}
+        console.print(metrics_table(metrics, title=f"{scen_name}: {scenario.description}"))
+        sys.stderr.write(f"{scen_name}: {len(results)} runs in {time.perf_counter() - t0:.1f} s -> {out / scen_name}\n")
+        sections.append(f"## {scen_name}\n\n{scenario.description}\n\n{metrics_markdown(metrics)}")
+        if scen_name == "paper":
+            paper_results = results
+
+    assert paper_results is not None
+    first = next(iter(paper_results.values()))
+    atlas = polygon_atlas(robots_of(first)[0], out / "polygon_atlas")
+    sys.stderr.write(f"wrote {', '.join(str(p) for p in atlas)}\n")
+    shown = "distributed" if "distributed" in paper_results else next(iter(paper_results))
+    t0 = time.perf_counter()
+    video = animate(paper_results[shown], out / "paper" / "animation.mp4", frames=frames, fps=fps)
+    sys.stderr.write(f"wrote {video} ({frames} frames in {time.perf_counter() - t0:.1f} s)\n")
+
+    combined = out / "metrics.md"
+    combined.parent.mkdir(parents=True, exist_ok=True)
+    combined.write_text("\n".join(sections), encoding="utf-8")
+    sys.stderr.write(f"wrote {combined}\n")
+    return combined
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry: parse ``argv`` and run the demo; returns the exit status."""
+    from passivebot.cli import CliError
+
+    args = _parse(argv)
+    t0 = time.perf_counter()
+    try:
+        run_demo(
+            args.out,
+            jobs=args.jobs,
+            frames=args.frames,
+            fps=args.fps,
+            duration=args.duration,
+            controllers=args.controllers,
+        )
+    except CliError as exc:
+        for line in exc.problems:
+            sys.stderr.write(f"error: {line}\n")
+        return 2
+    sys.stderr.write(f"demo finished in {time.perf_counter() - t0:.1f} s\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
