@@ -223,6 +223,15 @@ def test_compare_json_prints_only_json_keyed_by_controller(short_yaml: Path, tmp
         assert (out / f"{name}.png").stat().st_size > 0 and (out / f"{name}.svg").exists()
     for c in data:
         assert load_result(out / c).metrics == pytest.approx(data[c], nan_ok=True)
+    # The comparison directory is not a result itself; the error names the ones inside.
+    res = invoke("plot", str(out))
+    assert (res.exit_code, err_lines(res)) == (
+        2,
+        [
+            f"error: {out}: not a result directory itself; it holds the results {out / 'distributed'}, "
+            f"{out / 'nondistributed'}"
+        ],
+    )
 
 
 def test_run_then_plot_then_animate(short_yaml: Path, tmp_path: Path) -> None:
@@ -256,3 +265,12 @@ def test_run_refuses_to_replace_a_directory_that_is_not_a_result(short_yaml: Pat
     assert res.exit_code == 2
     assert err_lines(res) == [f"error: --out: {precious} exists and is not a passivebot result; refusing to replace it"]
     assert (precious / "notes.txt").read_text() == "mine"
+
+
+def test_importing_the_cli_is_light() -> None:
+    import subprocess
+    import sys
+
+    code = "import sys, passivebot.cli; print(sorted(m for m in ('matplotlib', 'passivebot.sim') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

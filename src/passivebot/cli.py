@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import multiprocessing
 import os
 import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -267,7 +268,9 @@ def run_controllers(
             for c in controllers:
                 results[c] = simulate(scenario, c, progress=functools.partial(_advance, bar, tasks[c]))
         else:
-            with ProcessPoolExecutor(max_workers=min(jobs, len(controllers))) as pool:
+            # forkserver, not fork: the progress bar's refresh thread must not be forked.
+            ctx = multiprocessing.get_context("forkserver")
+            with ProcessPoolExecutor(max_workers=min(jobs, len(controllers)), mp_context=ctx) as pool:
                 futures = {pool.submit(_simulate_one, scenario, c): c for c in controllers}
                 for fut in as_completed(futures):
                     c = futures[fut]
@@ -463,6 +466,11 @@ def _load_result_dir(path: Path) -> Result:
         raise CliError(f"{path}: no such result directory")
     if not path.is_dir():
         raise CliError(f"{path}: not a directory (expected a result directory written by run/compare)")
+    if not (path / "COMPLETE").exists():
+        # A run/compare output directory holds its results one level down: say which.
+        inner = sorted(str(p) for p in path.iterdir() if (p / "COMPLETE").is_file())
+        if inner:
+            raise CliError(f"{path}: not a result directory itself; it holds the results {', '.join(inner)}")
     return load_result(path)
 
 
