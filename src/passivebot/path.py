@@ -1,0 +1,1020 @@
+"""Desired paths: straight lines, circular arcs, arc-length splines and their compositions.
+
+Every path is parametrised by arc length ``s`` (m) from its start. It gives the point, the
+unit tangent, the heading (the tangent's angle, continuous along the path) and the signed
+curvature (left turn > 0) at any ``s``, and the arc length of the point nearest to a given
+world point, with or without a hint (for tracking a moving point along a path that comes
+back near itself).
+
+Conventions
+-----------
+* World frame, SI units, radians. Points have shape (..., 2).
+* ``s`` outside ``[0, length]``: an open path is clamped to its ends (``point(-1) ==
+  point(0)``, the tangent is the end tangent); a closed path wraps around, and its heading
+  keeps growing by the total turning per lap (``heading(s + length) = heading(s) + turning``)
+  so the heading stays continuous over many laps.
+* Progress on a closed path: without a hint, :meth:`Path.nearest` returns ``s`` in
+  ``[0, length)``; with a hint it returns the unwrapped arc length near the hint, which may be
+  negative or exceed ``length``. Passing the previous result as the next hint therefore counts
+  progress beyond one lap (two laps = ``2 * length``).
+* Lateral error: ``cross2(tangent, p - point)``, positive when ``p`` is left of the path.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.interpolate import CubicSpline
+
+from passivebot.errors import check_array, check_positive
+from passivebot.kinematics import cross2
+
+__all__ = [
+    "JOIN_TOL",
+    "Arc",
+    "CompositePath",
+    "Line",
+    "OrientationProfile",
+    "Path",
+    "PathProjection",
+    "Spline",
+    "from_waypoints",
+    "loop_path",
+    "paper_path",
+    "slalom_path",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: Largest gap (m) allowed between the end of one piece and the start of the next.
+JOIN_TOL = 1e-9
+
+#: Default half-width (m) of the search window of :meth:`Path.nearest` with a hint.
+DEFAULT_WINDOW = 1.0
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _fmt(v: ArrayLike) -> str:
+    return np.array2string(np.asarray(v, dtype=float), precision=6, separator=", ")
+
+
+@dataclass(frozen=True)
+class PathProjection:
+    """The projection of world point(s) onto a path.
+
+    Attributes
+    ----------
+    s : ndarray, shape (...)
+        Arc length of the nearest point, m (unwrapped on a closed path when a hint was given).
+    point : ndarray, shape (..., 2)
+        The nearest point on the path, m.
+    tangent : ndarray, shape (..., 2)
+        Unit tangent there.
+    heading : ndarray, shape (...)
+        Tangent heading there, rad (continuous along the path).
+    curvature : ndarray, shape (...)
+        Signed curvature there, 1/m (left turn > 0).
+    lateral_error : ndarray, shape (...)
+        Signed lateral offset of the projected point, m: positive when it lies left of the
+        path, ``cross2(tangent, p - point)``.
+    distance : ndarray, shape (...)
+        Euclidean distance from the projected point to the nearest point, m.
+    """
+
+    s: FloatArray
+    point: FloatArray
+    tangent: FloatArray
+    heading: FloatArray
+    curvature: FloatArray
+    lateral_error: FloatArray
+    distance: FloatArray
+
+
+class Path(ABC):
+    """A planar path parametrised by arc length.
+
+    Subclasses implement the private hooks on ``s`` already inside ``[0, length]`` (flat
+    arrays); this base class handles shapes, clamping or wrapping, the unwrapped heading over
+    laps, and the nearest-point search.
+    """
+
+    # -- hooks ---------------------------------------------------------------------------------
+    @property
+    @abstractmethod
+    def length(self) -> float:
+        """Total arc length, m."""
+
+    @property
+    def closed(self) -> bool:
+        """True if the path is a loop (its end joins its start and ``s`` wraps around)."""
+        return False
+
+    @abstractmethod
+    def _point(self, s: FloatArray) -> FloatArray:
+        """Points (N, 2) at ``s`` (N,) in ``[0, length]``."""
+
+    @abstractmethod
+    def _tangent(self, s: FloatArray) -> FloatArray:
+        """Unit tangents (N, 2)."""
+
+    @abstractmethod
+    def _heading(self, s: FloatArray) -> FloatArray:
+        """Headings (N,), continuous on ``[0, length]``."""
+
+    @abstractmethod
+    def _curvature(self, s: FloatArray) -> FloatArray:
+        """Signed curvatures (N,)."""
+
+    @abstractmethod
+    def _nearest_on(self, p: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+        """Arc length (N,) of the point nearest to ``p[i]`` among ``s`` in ``[lo[i], hi[i]]``."""
+
+    @abstractmethod
+    def _grid(self) -> FloatArray:
+        """Sorted arc lengths, from 0 to ``length``, that include every joint and cut the path into
+        cells short enough that the distance to a point has at most one local minimum in each."""
+
+    # -- evaluation ----------------------------------------------------------------------------
+    def _wrap(self, s: ArrayLike) -> tuple[FloatArray, FloatArray, tuple[int, ...]]:
+        arr = check_array("s", s)
+        flat = arr.reshape(-1)
+        L = self.length
+        if self.closed:
+            laps = np.floor(flat / L)
+            inside = flat - laps * L
+            # Round-off can leave inside == L; that point is the start of the next lap.
+            over = inside >= L
+            laps = laps + over
+            inside = np.where(over, inside - L, inside)
+            inside = np.clip(inside, 0.0, L)
+        else:
+            laps = np.zeros_like(flat)
+            inside = np.clip(flat, 0.0, L)
+        return inside, laps, arr.shape
+
+    @property
+    def turning(self) -> float:
+        """Total turning ``heading(length) - heading(0)``, rad (2π for one CCW loop)."""
+        h = self._heading(np.array([0.0, self.length]))
+        return float(h[1] - h[0])
+
+    def point(self, s: ArrayLike) -> FloatArray:
+        """Point at arc length ``s``.
+
+        Parameters
+        ----------
+        s : array-like, shape (...)
+            Arc length, m.
+
+        Returns
+        -------
+        ndarray, shape (..., 2)
+            World position, m.
+        """
+        inside, _, shape = self._wrap(s)
+        return self._point(inside).reshape(*shape, 2)
+
+    def tangent(self, s: ArrayLike) -> FloatArray:
+        """Unit tangent (..., 2) at arc length ``s`` (...), in the direction of increasing ``s``."""
+        inside, _, shape = self._wrap(s)
+        return self._tangent(inside).reshape(*shape, 2)
+
+    def heading(self, s: ArrayLike) -> FloatArray:
+        """Tangent heading (...) in rad at ``s`` (...), continuous (unwrapped) along the path."""
+        inside, laps, shape = self._wrap(s)
+        h = self._heading(inside)
+        if self.closed:
+            h = h + laps * self.turning
+        return h.reshape(shape)
+
+    def curvature(self, s: ArrayLike) -> FloatArray:
+        """Signed curvature (...) in 1/m at ``s`` (...); left turn > 0, 0 on straight pieces."""
+        inside, _, shape = self._wrap(s)
+        return self._curvature(inside).reshape(shape)
+
+    @property
+    def start(self) -> FloatArray:
+        """First point, shape (2,)."""
+        return self._point(np.array([0.0]))[0]
+
+    @property
+    def end(self) -> FloatArray:
+        """Last point, shape (2,)."""
+        return self._point(np.array([self.length]))[0]
+
+    # -- nearest point -------------------------------------------------------------------------
+    def nearest(self, p: ArrayLike, s_hint: ArrayLike | None = None, *, window: float | None = None) -> FloatArray:
+        """Arc length of the path point nearest to ``p``.
+
+        Parameters
+        ----------
+        p : array-like, shape (..., 2)
+            World points, m.
+        s_hint : array-like, shape (...) or scalar, optional
+            Without it, the global nearest point is returned (``s`` in ``[0, length]``, or
+            ``[0, length)`` on a closed path). With it, the local minimum of the distance that
+            is nearest (in arc length) to the hint, among those within ``[s_hint - window,
+            s_hint + window]`` (a window end counts when the distance still falls beyond it);
+            so a point tracked along a loop or an S does not jump to another part of the path
+            that passes close by. On a closed path the result is unwrapped (see module notes).
+        window : float, optional
+            Half-width of the search window, m; default 1 m (capped at half the length on a
+            closed path).
+
+        Returns
+        -------
+        ndarray, shape (...)
+            Arc length, m.
+        """
+        P = check_array("p", p, last=(2,))
+        shape = P.shape[:-1]
+        flat = P.reshape(-1, 2)
+        n = flat.shape[0]
+        L = self.length
+        if s_hint is None:
+            s = self._nearest_on(flat, np.zeros(n), np.full(n, L))
+            if self.closed:
+                s = np.where(s >= L, 0.0, s)
+            return s.reshape(shape)
+        hint = check_array("s_hint", s_hint)
+        try:
+            hint = np.broadcast_to(hint, shape).reshape(-1)
+        except ValueError:
+            raise ValueError(f"s_hint: shape {hint.shape} does not match the points' shape {shape}") from None
+        w = DEFAULT_WINDOW if window is None else check_positive("window", window)
+        out = np.array([self._nearest_near(flat[i], float(hint[i]), w) for i in range(n)])
+        return out.reshape(shape)
+
+    def _unwrapped_nodes(self, lo: float, hi: float) -> FloatArray:
+        grid = self._grid()
+        if self.closed:
+            L = self.length
+            k0, k1 = math.floor(lo / L), math.floor(hi / L)
+            grid = np.concatenate([grid[:-1] + k * L for k in range(k0, k1 + 1)])
+        inner = grid[(grid > lo) & (grid < hi)]
+        return np.concatenate([[lo], inner, [hi]])
+
+    def _nearest_near(self, p: FloatArray, hint: float, w: float) -> float:
+        L = self.length
+        if self.closed:
+            w = min(w, 0.5 * L)
+            lo, hi = hint - w, hint + w
+        else:
+            hint = min(max(hint, 0.0), L)
+            lo, hi = max(0.0, hint - w), min(L, hint + w)
+        nodes = self._unwrapped_nodes(lo, hi)
+        c_lo, c_hi = nodes[:-1], nodes[1:]
+        if self.closed:
+            lap = np.floor(0.5 * (c_lo + c_hi) / L) * L
+        else:
+            lap = np.zeros_like(c_lo)
+        b_lo = np.clip(c_lo - lap, 0.0, L)
+        b_hi = np.clip(c_hi - lap, 0.0, L)
+        m = c_lo.size
+        s_base = self._nearest_on(np.broadcast_to(p, (m, 2)).copy(), b_lo, b_hi)
+        s_c = s_base + lap
+        d2 = np.sum((self._point(s_base) - p) ** 2, axis=1)
+        # A cell minimum is a local minimum of the distance along the path if it is inside the
+        # cell, or sits on a node where the neighbouring cell's minimum sits too, or on the
+        # window's ends (where the distance may keep falling beyond: the best we may return).
+        eps = 1e-12 * max(1.0, L)
+        at_lo = s_c <= c_lo + eps
+        at_hi = s_c >= c_hi - eps
+        is_min = ~at_lo & ~at_hi
+        is_min[:-1] |= at_hi[:-1] & at_lo[1:]
+        is_min[0] |= at_lo[0]
+        is_min[-1] |= at_hi[-1]
+        idx = np.flatnonzero(is_min)
+        if idx.size == 0:  # cannot happen for a continuous distance; stay safe
+            idx = np.arange(m)
+        # Nearest to the hint first; between equally near candidates, the closer to p.
+        order = np.lexsort((d2[idx], np.round(np.abs(s_c[idx] - hint), 12)))
+        return float(s_c[idx[order[0]]])
+
+    def project(self, p: ArrayLike, s_hint: ArrayLike | None = None, *, window: float | None = None) -> PathProjection:
+        """Project world point(s) onto the path (see :meth:`nearest` for ``s_hint`` and ``window``).
+
+        Parameters
+        ----------
+        p : array-like, shape (..., 2)
+            World points, m.
+
+        Returns
+        -------
+        PathProjection
+            Arc length, nearest point, tangent, heading, curvature, signed lateral error
+            (positive left of the path) and distance, each with the leading shape of ``p``.
+        """
+        P = check_array("p", p, last=(2,))
+        s = self.nearest(P, s_hint, window=window)
+        q = self.point(s)
+        t = self.tangent(s)
+        d = P - q
+        return PathProjection(
+            s=np.asarray(s),
+            point=q,
+            tangent=t,
+            heading=self.heading(s),
+            curvature=self.curvature(s),
+            lateral_error=cross2(t, d),
+            distance=np.asarray(np.hypot(d[..., 0], d[..., 1])),
+        )
+
+
+# ----------------------------------------------------------------------------------------------
+class Line(Path):
+    """Straight segment from ``start`` to ``end``.
+
+    Parameters
+    ----------
+    start, end : array-like, shape (2,)
+        End points, m; they must differ.
+    """
+
+    def __init__(self, start: ArrayLike, end: ArrayLike) -> None:
+        a = check_array("start", start, last=(2,))
+        b = check_array("end", end, last=(2,))
+        if a.shape != (2,) or b.shape != (2,):
+            raise ValueError(f"start/end: must have shape (2,), got {a.shape} and {b.shape}")
+        d = b - a
+        L = float(np.hypot(*d))
+        if L <= 0.0:
+            raise ValueError(f"end: must differ from start (zero-length line), got {_fmt(b)}")
+        self._a = a
+        self._b = b
+        self._L = L
+        self._t = d / L
+
+    def __repr__(self) -> str:
+        return f"Line(start={_fmt(self._a)}, end={_fmt(self._b)})"
+
+    @property
+    def length(self) -> float:
+        return self._L
+
+    def _point(self, s: FloatArray) -> FloatArray:
+        return self._a + s[:, None] * self._t
+
+    def _tangent(self, s: FloatArray) -> FloatArray:
+        return np.broadcast_to(self._t, (s.size, 2)).copy()
+
+    def _heading(self, s: FloatArray) -> FloatArray:
+        return np.full(s.size, math.atan2(self._t[1], self._t[0]))
+
+    def _curvature(self, s: FloatArray) -> FloatArray:
+        return np.zeros(s.size)
+
+    def _nearest_on(self, p: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+        # The squared distance is convex in s: the clamped projection is the minimiser.
+        return np.clip((p - self._a) @ self._t, lo, hi)
+
+    def _grid(self) -> FloatArray:
+        return np.array([0.0, self._L])
+
+
+class Arc(Path):
+    """Circular arc.
+
+    ``point(s) = center + radius (cos φ, sin φ)`` with ``φ = start_angle + sign(sweep) s /
+    radius``; the curvature is ``sign(sweep) / radius``.
+
+    Parameters
+    ----------
+    center : array-like, shape (2,)
+        Centre of the circle, m.
+    radius : float
+        Radius, m, > 0.
+    start_angle : float
+        Polar angle of the first point about the centre, rad.
+    sweep : float
+        Signed angle swept, rad, ``0 < |sweep| <= 2π``; > 0 turns left (counter-clockwise).
+    """
+
+    def __init__(self, center: ArrayLike, radius: float, start_angle: float, sweep: float) -> None:
+        c = check_array("center", center, last=(2,))
+        if c.shape != (2,):
+            raise ValueError(f"center: must have shape (2,), got {c.shape}")
+        r = check_positive("radius", radius)
+        a0 = float(check_array("start_angle", start_angle))
+        sw = float(check_array("sweep", sweep))
+        if sw == 0.0 or abs(sw) > _TWO_PI + 1e-12:
+            raise ValueError(f"sweep: must satisfy 0 < |sweep| <= 2*pi, got {sweep!r}")
+        self._c = c
+        self._r = r
+        self._a0 = a0
+        self._sweep = sw
+        self._sign = 1.0 if sw > 0 else -1.0
+
+    def __repr__(self) -> str:
+        return f"Arc(center={_fmt(self._c)}, radius={self._r!r}, start_angle={self._a0!r}, sweep={self._sweep!r})"
+
+    @property
+    def radius(self) -> float:
+        """Radius, m."""
+        return self._r
+
+    @property
+    def center(self) -> FloatArray:
+        """Centre, shape (2,), m."""
+        return self._c.copy()
+
+    @property
+    def length(self) -> float:
+        return self._r * abs(self._sweep)
+
+    def _phi(self, s: FloatArray) -> FloatArray:
+        return self._a0 + self._sign * s / self._r
+
+    def _point(self, s: FloatArray) -> FloatArray:
+        phi = self._phi(s)
+        return self._c + self._r * np.stack([np.cos(phi), np.sin(phi)], axis=1)
+
+    def _tangent(self, s: FloatArray) -> FloatArray:
+        phi = self._phi(s)
+        return self._sign * np.stack([-np.sin(phi), np.cos(phi)], axis=1)
+
+    def _heading(self, s: FloatArray) -> FloatArray:
+        return self._phi(s) + self._sign * 0.5 * math.pi
+
+    def _curvature(self, s: FloatArray) -> FloatArray:
+        return np.full(s.size, self._sign / self._r)
+
+    def _nearest_on(self, p: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+        # On the full circle the squared distance falls monotonically (both ways) towards the
+        # point at p's polar angle: that point if it lies in [lo, hi], else the nearer end.
+        d = p - self._c
+        phi_p = np.arctan2(d[:, 1], d[:, 0])
+        s_star = self._r * np.mod(self._sign * (phi_p - self._a0), _TWO_PI)
+        inside = (s_star >= lo) & (s_star <= hi)
+        d_lo = np.sum((self._point(lo) - p) ** 2, axis=1)
+        d_hi = np.sum((self._point(hi) - p) ** 2, axis=1)
+        end = np.where(d_hi < d_lo, hi, lo)
+        return np.where(inside, s_star, end)
+
+    def _grid(self) -> FloatArray:
+        # Cells of at most π/4: the distance to a point has at most one local minimum per cell.
+        n = max(1, math.ceil(abs(self._sweep) / (0.25 * math.pi)))
+        return np.linspace(0.0, self.length, n + 1)
+
+
+class Spline(Path):
+    """C2 cubic spline through waypoints, parametrised by its true arc length.
+
+    A :class:`scipy.interpolate.CubicSpline` ``c(u)`` is fitted through the waypoints with the
+    chord-length parameter ``u``. Its arc length ``s(u) = ∫ |c'(u)| du`` is tabulated by 16-point
+    Gauss–Legendre quadrature on each eighth of a knot interval and evaluated in between by the
+    same rule; ``u(s)`` is its inverse by Newton's method. For waypoints spaced so that the
+    spline does not nearly stop (``|c'|`` well away from 0, true of any chord-length spline
+    through distinct, non-reversing points), the arc length is accurate to about 1e-12 m
+    relative to the length and ``s(u(s)) = s`` to 1e-12 m, so ``|dpoint/ds| = 1`` to that level.
+
+    Parameters
+    ----------
+    waypoints : array-like, shape (n, 2)
+        At least 2 points, m; consecutive points must differ.
+    bc_type : {"not-a-knot", "natural"}
+        End conditions of the spline (see CubicSpline).
+    """
+
+    _SUB = 8  # sub-cells per knot interval (arc-length table and search cells)
+    _gl_x, _gl_w = np.polynomial.legendre.leggauss(16)
+
+    def __init__(self, waypoints: ArrayLike, *, bc_type: Literal["not-a-knot", "natural"] = "not-a-knot") -> None:
+        w = _check_waypoints("waypoints", waypoints)
+        if bc_type not in ("not-a-knot", "natural"):
+            raise ValueError(f"bc_type: must be 'not-a-knot' or 'natural', got {bc_type!r}")
+        chords = np.hypot(*np.diff(w, axis=0).T)
+        u = np.concatenate([[0.0], np.cumsum(chords)])
+        self._waypoints = w
+        self._cs = CubicSpline(u, w, bc_type=bc_type, axis=0)
+        self._d1 = self._cs.derivative(1)
+        self._d2 = self._cs.derivative(2)
+        sub = np.linspace(0.0, 1.0, self._SUB + 1)[:-1]
+        self._u_nodes = np.concatenate([(u[:-1, None] + sub[None, :] * chords[:, None]).ravel(), [u[-1]]])
+        a, b = self._u_nodes[:-1], self._u_nodes[1:]
+        self._s_nodes = np.concatenate([[0.0], np.cumsum(self._gl_integral(a, b))])
+        self._L = float(self._s_nodes[-1])
+        t = self._d1(self._u_nodes)
+        self._h_nodes = np.unwrap(np.arctan2(t[:, 1], t[:, 0]))
+
+    def __repr__(self) -> str:
+        return f"Spline(waypoints={_fmt(self._waypoints)})"
+
+    @property
+    def waypoints(self) -> FloatArray:
+        """The waypoints, shape (n, 2)."""
+        return self._waypoints.copy()
+
+    @property
+    def length(self) -> float:
+        return self._L
+
+    # arc length <-> spline parameter
+    def _speed(self, u: FloatArray) -> FloatArray:
+        d = self._d1(u)
+        return np.asarray(np.hypot(d[..., 0], d[..., 1]))
+
+    def _gl_integral(self, a: FloatArray, b: FloatArray) -> FloatArray:
+        half = 0.5 * (b - a)
+        x = 0.5 * (a + b)[:, None] + half[:, None] * self._gl_x[None, :]
+        return np.asarray(half * (self._speed(x) @ self._gl_w))
+
+    def _cell_of_u(self, u: FloatArray) -> FloatArray:
+        return np.clip(np.searchsorted(self._u_nodes, u, side="right") - 1, 0, self._u_nodes.size - 2)
+
+    def s_of_u(self, u: ArrayLike) -> FloatArray:
+        """Arc length (...) at spline parameter ``u`` (...) (chord-length parameter, m)."""
+        uu = np.clip(np.asarray(u, dtype=float), self._u_nodes[0], self._u_nodes[-1])
+        flat = uu.reshape(-1)
+        j = self._cell_of_u(flat)
+        return (self._s_nodes[j] + self._gl_integral(self._u_nodes[j], flat)).reshape(uu.shape)
+
+    def u_of_s(self, s: ArrayLike) -> FloatArray:
+        """Spline parameter (...) at arc length ``s`` (...), clamped to the path."""
+        ss = np.clip(np.asarray(s, dtype=float), 0.0, self._L)
+        flat = ss.reshape(-1)
+        j = np.clip(np.searchsorted(self._s_nodes, flat, side="right") - 1, 0, self._s_nodes.size - 2)
+        u0, u1 = self._u_nodes[j], self._u_nodes[j + 1]
+        s0, s1 = self._s_nodes[j], self._s_nodes[j + 1]
+        u = u0 + (flat - s0) / (s1 - s0) * (u1 - u0)
+        tol = 1e-13 * max(1.0, self._L)
+        for _ in range(12):
+            err = s0 + self._gl_integral(u0, u) - flat
+            u = np.clip(u - err / self._speed(u), u0, u1)
+            if np.max(np.abs(err), initial=0.0) < tol:
+                break
+        return u.reshape(ss.shape)
+
+    # evaluation
+    def _point(self, s: FloatArray) -> FloatArray:
+        return np.asarray(self._cs(self.u_of_s(s)))
+
+    def _tangent(self, s: FloatArray) -> FloatArray:
+        d = self._d1(self.u_of_s(s))
+        return np.asarray(d / np.hypot(d[:, 0], d[:, 1])[:, None])
+
+    def _heading(self, s: FloatArray) -> FloatArray:
+        t = self._tangent(s)
+        raw = np.arctan2(t[:, 1], t[:, 0])
+        # The tabulated unwrapped heading picks the right branch (it changes by far less
+        # than π within a table cell).
+        ref = np.interp(s, self._s_nodes, self._h_nodes)
+        return np.asarray(raw + _TWO_PI * np.round((ref - raw) / _TWO_PI))
+
+    def _curvature(self, s: FloatArray) -> FloatArray:
+        u = self.u_of_s(s)
+        d1, d2 = self._d1(u), self._d2(u)
+        return np.asarray(cross2(d1, d2) / np.hypot(d1[:, 0], d1[:, 1]) ** 3)
+
+    def _nearest_on(self, p: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+        n = p.shape[0]
+        ulo, uhi = self.u_of_s(lo), self.u_of_s(hi)
+        # Candidates: the window ends and every table node inside; refine around the three best.
+        cand = np.concatenate([ulo[:, None], uhi[:, None], np.broadcast_to(self._u_nodes, (n, self._u_nodes.size))], 1)
+        # Nodes within round-off of a window end are that end, not inner nodes.
+        eps = 1e-12 * max(1.0, float(self._u_nodes[-1]))
+        inside = (cand > ulo[:, None] + eps) & (cand < uhi[:, None] - eps)
+        inside[:, :2] = True
+        cand = np.sort(np.where(inside, cand, np.inf), axis=1)
+        valid = np.isfinite(cand)
+        cand_eval = np.where(valid, cand, ulo[:, None])
+        d2 = np.sum((self._cs(cand_eval) - p[:, None, :]) ** 2, axis=2)
+        d2 = np.where(valid, d2, np.inf)
+        n_valid = valid.sum(axis=1)
+        rows = np.arange(n)
+        best_u = np.full(n, np.nan)
+        best_d = np.full(n, np.inf)
+        # Rows without an inner node (a single search cell) need one refinement only.
+        n_refine = 1 if np.all(n_valid <= 2) else min(3, cand.shape[1])
+        for j in np.argsort(d2, axis=1)[:, :n_refine].T:
+            a = cand_eval[rows, np.maximum(j - 1, 0)]
+            b = cand_eval[rows, np.minimum(j + 1, n_valid - 1)]
+            u = self._min_in_bracket(p, a, b)
+            d = np.sum((self._cs(u) - p) ** 2, axis=1)
+            better = d < best_d
+            best_u = np.where(better, u, best_u)
+            best_d = np.where(better, d, best_d)
+        return np.clip(self.s_of_u(best_u), lo, hi)
+
+    def _min_in_bracket(self, p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+        """Minimiser of ``|c(u) - p|^2`` on ``[a, b]`` (unimodal there).
+
+        Safeguarded Newton on the slope ``g = (c - p) . c'``: a Newton step where it stays
+        inside the bracket that holds the sign change of ``g``, a bisection otherwise.
+        """
+
+        def slope(u: FloatArray) -> FloatArray:
+            return np.asarray(np.sum((self._cs(u) - p) * self._d1(u), axis=1))
+
+        ga, gb = slope(a), slope(b)
+        settled = (ga >= 0) | (gb <= 0)  # the minimum is an end: no search needed
+        lo, hi = a.copy(), b.copy()
+        x = 0.5 * (lo + hi)
+        tol = 1e-15 * max(1.0, float(self._u_nodes[-1]))
+        for _ in range(60):
+            c, d1, d2 = self._cs(x), self._d1(x), self._d2(x)
+            g = np.sum((c - p) * d1, axis=1)
+            dg = np.sum(d1 * d1, axis=1) + np.sum((c - p) * d2, axis=1)
+            lo = np.where(g < 0, x, lo)
+            hi = np.where(g < 0, hi, x)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                newton = x - g / dg
+            ok = (dg > 0) & (newton > lo) & (newton < hi)
+            x_new = np.where(ok, newton, 0.5 * (lo + hi))
+            done = np.abs(x_new - x) <= tol
+            x = x_new
+            if np.all(done | settled | (hi - lo <= tol)):
+                break
+        x = np.where(ga >= 0, a, x)  # rising from a: a is the minimum
+        return np.where((gb <= 0) & (ga < 0), b, x)  # falling until b: b is the minimum
+
+    def _grid(self) -> FloatArray:
+        return self._s_nodes.copy()
+
+
+# ----------------------------------------------------------------------------------------------
+class CompositePath(Path):
+    """Pieces joined end to start, traversed in order.
+
+    Parameters
+    ----------
+    segments : sequence of Path
+        Open paths; the end of each must equal the start of the next within
+        :data:`JOIN_TOL` (1e-9 m). The heading is made continuous across joints (a corner
+        adds its turn angle in ``(-π, π]``).
+    closed : bool
+        If True the path is a loop: the last end must equal the first start within
+        :data:`JOIN_TOL`, and ``s`` wraps around (see the module notes).
+
+    Raises
+    ------
+    ValueError
+        On an empty list, a closed piece, a gap at a joint (naming the segment index and the
+        gap) or an open loop.
+    """
+
+    def __init__(self, segments: Sequence[Path], *, closed: bool = False) -> None:
+        segs = tuple(segments)
+        if not segs:
+            raise ValueError("segments: need at least one segment, got none")
+        for i, seg in enumerate(segs):
+            if not isinstance(seg, Path):
+                raise ValueError(f"segments[{i}]: must be a Path, got {type(seg).__name__}")
+            if seg.closed:
+                raise ValueError(f"segments[{i}]: must be an open path, got a closed {type(seg).__name__}")
+        for i in range(1, len(segs)):
+            gap = float(np.hypot(*(segs[i].start - segs[i - 1].end)))
+            if gap > JOIN_TOL:
+                raise ValueError(
+                    f"segments[{i}]: start must join the end of segments[{i - 1}] "
+                    f"within {JOIN_TOL:g} m, gap {gap:.3g} m"
+                )
+        if closed:
+            gap = float(np.hypot(*(segs[0].start - segs[-1].end)))
+            if gap > JOIN_TOL:
+                raise ValueError(f"closed: the end must join the start within {JOIN_TOL:g} m, gap {gap:.3g} m")
+        self._segs = segs
+        self._closed = bool(closed)
+        lengths = np.array([seg.length for seg in segs])
+        self._offsets = np.concatenate([[0.0], np.cumsum(lengths)])
+        self._L = float(self._offsets[-1])
+        # 2π shifts that make the heading continuous across the joints.
+        shift = np.zeros(len(segs))
+        for i in range(1, len(segs)):
+            prev_end = float(segs[i - 1]._heading(np.array([segs[i - 1].length]))[0]) + shift[i - 1]
+            here = float(segs[i]._heading(np.array([0.0]))[0])
+            shift[i] = _TWO_PI * math.floor((prev_end - here + math.pi) / _TWO_PI)
+        self._shift = shift
+
+    def __repr__(self) -> str:
+        return f"CompositePath({list(self._segs)!r}, closed={self._closed})"
+
+    @property
+    def segments(self) -> tuple[Path, ...]:
+        """The pieces, in order."""
+        return self._segs
+
+    @property
+    def offsets(self) -> FloatArray:
+        """Arc length at the start of each piece and the total, shape (n_segments + 1,)."""
+        return self._offsets.copy()
+
+    @property
+    def length(self) -> float:
+        return self._L
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def _index(self, s: FloatArray) -> NDArray[np.intp]:
+        # A joint belongs to the piece that starts there (the last piece keeps the end).
+        return np.searchsorted(self._offsets[1:-1], s, side="right")
+
+    def _dispatch(self, s: FloatArray, name: str, width: int) -> FloatArray:
+        idx = self._index(s)
+        out = np.empty((s.size, 2)) if width == 2 else np.empty(s.size)
+        for i in np.unique(idx):
+            mask = idx == i
+            seg = self._segs[i]
+            local = np.clip(s[mask] - self._offsets[i], 0.0, seg.length)
+            val = getattr(seg, name)(local)
+            out[mask] = val + self._shift[i] if name == "_heading" else val
+        return out
+
+    def _point(self, s: FloatArray) -> FloatArray:
+        return self._dispatch(s, "_point", 2)
+
+    def _tangent(self, s: FloatArray) -> FloatArray:
+        return self._dispatch(s, "_tangent", 2)
+
+    def _heading(self, s: FloatArray) -> FloatArray:
+        return self._dispatch(s, "_heading", 1)
+
+    def _curvature(self, s: FloatArray) -> FloatArray:
+        return self._dispatch(s, "_curvature", 1)
+
+    def _nearest_on(self, p: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+        best_s = np.clip(lo, 0.0, self._L).astype(float)
+        best_d = np.full(lo.size, np.inf)
+        for i, seg in enumerate(self._segs):
+            a, b = self._offsets[i], self._offsets[i + 1]
+            rows = np.flatnonzero((lo <= b) & (hi >= a))
+            if rows.size == 0:
+                continue
+            sub_lo = np.clip(lo[rows], a, b) - a
+            sub_hi = np.clip(hi[rows], a, b) - a
+            s_loc = seg._nearest_on(p[rows], sub_lo, sub_hi)
+            d = np.sum((seg._point(s_loc) - p[rows]) ** 2, axis=1)
+            better = d < best_d[rows]
+            best_s[rows[better]] = s_loc[better] + a
+            best_d[rows[better]] = d[better]
+        return best_s
+
+    def _grid(self) -> FloatArray:
+        parts = [seg._grid()[:-1] + off for seg, off in zip(self._segs, self._offsets[:-1], strict=True)]
+        return np.concatenate([*parts, [self._L]])
+
+
+# ----------------------------------------------------------------------------------------------
+def _check_waypoints(name: str, points: ArrayLike) -> FloatArray:
+    w = check_array(name, points, last=(2,))
+    if w.ndim != 2:
+        raise ValueError(f"{name}: must have shape (n, 2), got shape {w.shape}")
+    if w.shape[0] < 2:
+        raise ValueError(f"{name}: need at least 2 points, got {w.shape[0]}")
+    gaps = np.hypot(*np.diff(w, axis=0).T)
+    dup = np.flatnonzero(gaps <= 1e-12)
+    if dup.size:
+        i = int(dup[0])
+        raise ValueError(f"{name}: consecutive points {i} and {i + 1} coincide at {_fmt(w[i])}")
+    return w
+
+
+def from_waypoints(points: ArrayLike, corner_radius: float | None = None) -> CompositePath:
+    """Polyline through waypoints, optionally with its corners rounded by tangent arcs.
+
+    Parameters
+    ----------
+    points : array-like, shape (n, 2)
+        At least 2 waypoints, m; consecutive points must differ.
+    corner_radius : float, optional
+        Radius (m) of the arc fitted tangent to both lines at each interior corner; the path
+        then no longer passes through the corner waypoints but is C1. Collinear waypoints get
+        no arc. None: a plain polyline (C0 at the corners).
+
+    Raises
+    ------
+    ValueError
+        On bad points, a non-positive radius, a U-turn corner, or a radius too large for the
+        adjacent lines (naming the waypoint).
+    """
+    w = _check_waypoints("points", points)
+    if corner_radius is None:
+        return CompositePath([Line(w[i], w[i + 1]) for i in range(w.shape[0] - 1)])
+    r = check_positive("corner_radius", corner_radius)
+    d = np.diff(w, axis=0)
+    seg_len = np.hypot(d[:, 0], d[:, 1])
+    u = d / seg_len[:, None]
+    n_c = w.shape[0] - 2
+    turn = np.array([math.atan2(float(cross2(u[i], u[i + 1])), float(u[i] @ u[i + 1])) for i in range(n_c)])
+    if np.any(np.abs(turn) > math.pi - 1e-9):
+        i = int(np.flatnonzero(np.abs(turn) > math.pi - 1e-9)[0]) + 1
+        raise ValueError(f"points: the path reverses at waypoint {i} {_fmt(w[i])}; it cannot be rounded")
+    cut = np.where(np.abs(turn) > 1e-12, r * np.tan(0.5 * np.abs(turn)), 0.0)  # tangent lengths
+    used = np.zeros(w.shape[0] - 1)
+    used[:-1] += cut
+    used[1:] += cut
+    tol = 1e-9
+    bad = np.flatnonzero(used > seg_len + tol)
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(
+            f"corner_radius: {r!r} is too large for the line from waypoint {i} to {i + 1} "
+            f"(needs {used[i]:.6g} m, has {seg_len[i]:.6g} m)"
+        )
+    pieces: list[Path] = []
+    cursor = w[0]
+    for i in range(n_c):
+        corner = w[i + 1]
+        if cut[i] == 0.0:
+            continue  # collinear: the line simply goes on
+        p_in = corner - cut[i] * u[i]
+        if np.hypot(*(p_in - cursor)) > tol:
+            pieces.append(Line(cursor, p_in))
+        sign = 1.0 if turn[i] > 0 else -1.0
+        normal = sign * np.array([-u[i][1], u[i][0]])
+        center = p_in + r * normal
+        start_angle = math.atan2(p_in[1] - center[1], p_in[0] - center[0])
+        arc = Arc(center, r, start_angle, float(turn[i]))
+        pieces.append(arc)
+        cursor = arc.end  # exactly on the outgoing line (within round-off)
+    if np.hypot(*(w[-1] - cursor)) > tol:
+        pieces.append(Line(cursor, w[-1]))
+    return CompositePath(pieces)
+
+
+def paper_path() -> CompositePath:
+    """Our stand-in for the paper's Fig. 9 desired path of the representative point.
+
+    The paper shows that path only as a picture; we use: 1.5 m straight along +x from (0, 0),
+    a 90° left arc of radius 1.5 m (centre (1.5, 1.5)), then 1.5 m straight along +y, ending
+    at (3, 3). Length ``3 + 0.75π`` m; C1 (tangent continuous), curvature 0 → 1/1.5 → 0.
+    """
+    return CompositePath(
+        [
+            Line((0.0, 0.0), (1.5, 0.0)),
+            Arc((1.5, 1.5), 1.5, -0.5 * math.pi, 0.5 * math.pi),
+            Line((3.0, 1.5), (3.0, 3.0)),
+        ]
+    )
+
+
+def slalom_path(
+    *, radius: float = 1.0, turn: float = math.pi / 4, n_bends: int = 4, lead: float = 0.6
+) -> CompositePath:
+    """An S-shaped (slalom) path of alternating tangent arcs between straight lead-in and lead-out.
+
+    Starts at (0, 0) heading +x. The arcs turn ``+turn, -2 turn, +2 turn, ...`` and the last
+    turns back by ``∓turn``, so the path weaves and ends heading +x: on the x-axis for an odd
+    ``n_bends``, ``2 radius (1 - cos turn)`` to its left for an even one. With
+    the defaults (radius 1 m, turn 45°, 4 bends, 0.6 m leads) the length is
+    ``1.2 + 1.5π ≈ 5.91`` m.
+
+    Parameters
+    ----------
+    radius : float
+        Arc radius, m, > 0.
+    turn : float
+        Half the heading swing, rad, in ``(0, π/2]``.
+    n_bends : int
+        Number of arcs, >= 2.
+    lead : float
+        Length of the straight pieces at both ends, m, >= 0 (0: none).
+    """
+    r = check_positive("radius", radius)
+    a = check_positive("turn", turn)
+    if a > 0.5 * math.pi:
+        raise ValueError(f"turn: must be in (0, pi/2], got {turn!r}")
+    if not isinstance(n_bends, int) or n_bends < 2:
+        raise ValueError(f"n_bends: must be an integer >= 2, got {n_bends!r}")
+    lead = check_positive("lead", lead, allow_zero=True)
+    sweeps = [a] + [(-1.0) ** i * 2.0 * a for i in range(1, n_bends - 1)] + [(-1.0) ** (n_bends - 1) * a]
+    pieces: list[Path] = []
+    pos = np.zeros(2)
+    heading = 0.0
+    if lead > 0:
+        pieces.append(Line(pos, (lead, 0.0)))
+        pos = np.array([lead, 0.0])
+    for sw in sweeps:
+        sign = 1.0 if sw > 0 else -1.0
+        center = pos + r * sign * np.array([-math.sin(heading), math.cos(heading)])
+        arc = Arc(center, r, math.atan2(pos[1] - center[1], pos[0] - center[0]), sw)
+        pieces.append(arc)
+        pos = arc.end
+        heading += sw
+    if lead > 0:
+        pieces.append(Line(pos, pos + lead * np.array([math.cos(heading), math.sin(heading)])))
+    return CompositePath(pieces)
+
+
+def loop_path(*, width: float = 3.0, height: float = 2.0, corner_radius: float = 0.5) -> CompositePath:
+    """A closed counter-clockwise rounded rectangle, for long runs (``closed=True``).
+
+    Starts at (0, 0) heading +x along the bottom side; the rectangle spans ``[-r, width - r] x
+    [0, height]`` with ``r = corner_radius``. Length ``2 (width + height) - (8 - 2π) r``.
+    ``corner_radius = width / 2 = height / 2`` gives a circle.
+
+    Parameters
+    ----------
+    width, height : float
+        Outer size, m, > 0.
+    corner_radius : float
+        Corner radius, m, in ``(0, min(width, height) / 2]``.
+    """
+    wd = check_positive("width", width)
+    ht = check_positive("height", height)
+    r = check_positive("corner_radius", corner_radius)
+    if r > 0.5 * min(wd, ht) + 1e-12:
+        raise ValueError(f"corner_radius: must be <= min(width, height) / 2 = {0.5 * min(wd, ht)!r}, got {r!r}")
+    straights = (wd - 2 * r, ht - 2 * r, wd - 2 * r, ht - 2 * r)
+    pieces: list[Path] = []
+    pos = np.zeros(2)
+    heading = 0.0
+    for k, ls in enumerate(straights):
+        direction = np.array([math.cos(heading), math.sin(heading)])
+        if ls > 1e-12:
+            end = np.round(pos + ls * direction, 15)
+            pieces.append(Line(pos, end))
+            pos = end
+        center = pos + r * np.array([-direction[1], direction[0]])
+        arc = Arc(center, r, heading - 0.5 * math.pi, 0.5 * math.pi)
+        pieces.append(arc)
+        pos = arc.end if k < 3 else np.zeros(2)
+        heading += 0.5 * math.pi
+    return CompositePath(pieces, closed=True)
+
+
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class OrientationProfile:
+    """Desired object orientation along a path, ``θ_d(s)``.
+
+    Modes
+    -----
+    ``"tangent"``
+        The tangent heading at ``s`` (the paper: the desired orientation is the tangential
+        direction of the desired path).
+    ``"offset"``
+        The tangent heading plus a constant ``offset`` (rad), e.g. an object carried sideways.
+    ``"table"``
+        Absolute headings ``theta`` (rad) at arc lengths ``s`` (m, strictly increasing),
+        interpolated linearly in ``s`` and held constant beyond the table's ends. On a closed
+        path, ``s`` is wrapped into ``[0, length)`` and the path's turning per lap is added,
+        so the profile is continuous over laps when the table ends at its start value plus
+        that turning.
+
+    Use the constructors :meth:`tangent`, :meth:`constant_offset` and :meth:`table`.
+    """
+
+    mode: Literal["tangent", "offset", "table"] = "tangent"
+    offset: float = 0.0
+    s: tuple[float, ...] = ()
+    theta: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("tangent", "offset", "table"):
+            raise ValueError(f"mode: must be 'tangent', 'offset' or 'table', got {self.mode!r}")
+        if not math.isfinite(self.offset):
+            raise ValueError(f"offset: must be finite, got {self.offset!r}")
+        if self.mode == "table":
+            s = check_array("s", self.s)
+            th = check_array("theta", self.theta)
+            if s.ndim != 1 or s.size < 1:
+                raise ValueError(f"s: need a 1-D table of at least 1 arc length, got {self.s!r}")
+            if th.shape != s.shape:
+                raise ValueError(f"theta: must have the same length as s ({s.size}), got {th.size}")
+            bad = np.flatnonzero(np.diff(s) <= 0)
+            if bad.size:
+                i = int(bad[0]) + 1
+                bad_s, prev_s = float(s[i]), float(s[i - 1])
+                raise ValueError(f"s: must be strictly increasing, got s[{i}] = {bad_s!r} after {prev_s!r}")
+            object.__setattr__(self, "s", tuple(float(x) for x in s))
+            object.__setattr__(self, "theta", tuple(float(x) for x in th))
+
+    @classmethod
+    def tangent(cls) -> OrientationProfile:
+        """The path's tangent heading (the paper's choice)."""
+        return cls("tangent")
+
+    @classmethod
+    def constant_offset(cls, offset: float) -> OrientationProfile:
+        """Tangent heading plus ``offset`` rad."""
+        return cls("offset", offset=float(offset))
+
+    @classmethod
+    def table(cls, s: ArrayLike, theta: ArrayLike) -> OrientationProfile:
+        """Linear interpolation of absolute headings ``theta`` (rad) at arc lengths ``s`` (m)."""
+        s_arr = check_array("s", s).reshape(-1)
+        th = check_array("theta", theta).reshape(-1)
+        return cls("table", s=tuple(float(x) for x in s_arr), theta=tuple(float(x) for x in th))
+
+    def desired_heading(self, path: Path, s: ArrayLike) -> FloatArray:
+        """Desired orientation ``θ_d`` (...) in rad at arc length ``s`` (...) along ``path``."""
+        if self.mode == "tangent":
+            return path.heading(s)
+        if self.mode == "offset":
+            return path.heading(s) + self.offset
+        arr = check_array("s", s)
+        laps = np.zeros_like(arr)
+        if path.closed:
+            laps = np.floor(arr / path.length)
+            arr = arr - laps * path.length
+        return np.asarray(np.interp(arr, self.s, self.theta) + laps * (path.turning if path.closed else 0.0))
