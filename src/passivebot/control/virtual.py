@@ -34,14 +34,15 @@ def as_gain(name: str, value: ArrayLike) -> FloatArray:
         If the value is not finite, not a scalar or (2, 2) matrix, or has a negative
         eigenvalue in its symmetric part (the law would push away from the path).
     """
-    arr = check_array(name, value)
+    given = check_array(name, value)
+    arr = given
     if arr.ndim == 0:
         arr = float(arr) * np.eye(2)
     if arr.shape != (2, 2):
         raise ValueError(f"{name}: must be a number or a (2, 2) matrix, got shape {arr.shape}")
     sym = 0.5 * (arr + arr.T)
     if np.min(np.linalg.eigvalsh(sym)) < 0.0:
-        raise ValueError(f"{name}: must be positive semi-definite, got {arr.tolist()!r}")
+        raise ValueError(f"{name}: must be positive semi-definite, got {given.tolist()!r}")
     out = np.array(arr, dtype=float)
     out.setflags(write=False)
     return out
