@@ -115,6 +115,17 @@ def test_steering_pull_sign_and_magnitude() -> None:
     assert np.linalg.norm(f) == pytest.approx(50.0, abs=1e-12)
 
 
+def test_steering_with_lookahead_corrects_a_heading_error() -> None:
+    line = Line((0.0, 0.0), (10.0, 0.0))
+    h = SteeringHuman(0.5, 80.0, 50.0, path=line, steer_gain=100.0, steer_share=0.4, lookahead=1.0)
+    h.reset(np.random.default_rng(0))
+    # handle on the path, object turned 0.1 rad left: the point 1 m ahead is sin(0.1) m left
+    f = h.force(0.0, [2.0, 0.0, 0.1], [0.5, 0.0, 0.0])
+    np.testing.assert_allclose(f, [0.0, -100.0 * math.sin(0.1)], atol=1e-12)
+    plain = SteeringHuman(0.5, 80.0, 50.0, path=line, steer_gain=100.0, steer_share=0.4)
+    np.testing.assert_allclose(plain.force(0.0, [2.0, 0.0, 0.1], [0.5, 0.0, 0.0]), [0.0, 0.0], atol=1e-12)
+
+
 # -- recorded ----------------------------------------------------------------------------------
 def test_recorded_force_interpolation_zero_outside_and_object_frame() -> None:
     rec = RecordedForce([0.0, 1.0, 3.0], [0.0, 10.0, 20.0], [5.0, 5.0, -5.0])

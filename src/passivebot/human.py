@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from passivebot.errors import check_array, check_positive
 from passivebot.kinematics import rot2
-from passivebot.path import Path
+from passivebot.path import Path, PathProjection
 
 __all__ = [
     "ForceNoise",
@@ -135,20 +135,17 @@ class OUForceNoise:
 
 
 class PiecewiseSpeed:
-    """A piecewise-constant random preferred speed (see :class:`SpeedVariation`).
+    """A piecewise-constant random factor on the preferred speed (see :class:`SpeedVariation`).
 
     The change times are an exponential renewal sequence from the first requested time; the
     value at a given time does not depend on how often it is asked for.
 
     Parameters
     ----------
-    speed : float
-        Nominal speed, m/s.
     params : SpeedVariation
     """
 
-    def __init__(self, speed: float, params: SpeedVariation) -> None:
-        self.speed = speed
+    def __init__(self, params: SpeedVariation) -> None:
         self.params = params
         self._rng: np.random.Generator | None = None
         self._factor = 1.0
@@ -160,11 +157,11 @@ class PiecewiseSpeed:
         self._factor = 1.0
         self._next = None
 
-    def value(self, t: float) -> float:
-        """Preferred speed in m/s at time ``t`` (s), not before the previous request."""
+    def factor(self, t: float) -> float:
+        """Ratio of the preferred to the nominal speed at time ``t`` (s), not before the previous request."""
         f = self.params.fraction
         if f == 0.0:
-            return self.speed
+            return 1.0
         rng = self._rng
         if rng is None:
             raise RuntimeError("PiecewiseSpeed: call reset(rng) before use")
@@ -174,7 +171,7 @@ class PiecewiseSpeed:
         while t >= self._next:
             self._factor = 1.0 + f * rng.uniform(-1.0, 1.0)
             self._next += rng.exponential(self.params.mean_interval)
-        return self.speed * self._factor
+        return self._factor
 
 
 # -- models ------------------------------------------------------------------------------------
@@ -319,7 +316,7 @@ class Pusher(HumanModel):
         self.noise = noise if noise is not None else ForceNoise()
         self.speed_variation = speed_variation if speed_variation is not None else SpeedVariation()
         self._ou = OUForceNoise(self.noise)
-        self._speed = PiecewiseSpeed(self.speed, self.speed_variation)
+        self._speed = PiecewiseSpeed(self.speed_variation)
         self._s_hint: float | None = None
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -333,32 +330,30 @@ class Pusher(HumanModel):
 
     def preferred_speed(self, t: float) -> float:
         """Preferred speed ``v*`` in m/s at time ``t`` (s) (advances the random speed process)."""
-        return self._speed.value(float(t))
+        return self.speed * self._speed.factor(float(t))
 
-    def _frame(self, pose: FloatArray) -> tuple[FloatArray, float | None, FloatArray | None]:
-        """Push direction ``e`` (2,), and for a path the lateral error (m) and left normal (2,)."""
+    def _frame(self, pose: FloatArray) -> tuple[FloatArray, PathProjection | None]:
+        """Push direction ``e`` (2,) and, with a path, the handle's projection onto it."""
         if self.path is None:
             a = pose[2] + self.heading_offset
-            return np.array([math.cos(a), math.sin(a)]), None, None
+            return np.array([math.cos(a), math.sin(a)]), None
         proj = self.path.project(self.handle_position(pose), self._s_hint)
         self._s_hint = float(proj.s)
-        t = proj.tangent
-        normal = np.array([-t[1], t[0]])
         if self.direction == "path":
+            t = proj.tangent
             c, s = math.cos(self.heading_offset), math.sin(self.heading_offset)
-            e = np.array([c * t[0] - s * t[1], s * t[0] + c * t[1]])
-        else:
-            a = pose[2] + self.heading_offset
-            e = np.array([math.cos(a), math.sin(a)])
-        return e, float(proj.lateral_error), normal
+            return np.array([c * t[0] - s * t[1], s * t[0] + c * t[1]]), proj
+        a = pose[2] + self.heading_offset
+        return np.array([math.cos(a), math.sin(a)]), proj
 
-    def _lateral(self, lateral_error: float | None, normal: FloatArray | None) -> FloatArray:
+    def _lateral(self, pose: FloatArray, e: FloatArray, proj: PathProjection | None) -> FloatArray:
+        """Lateral (steering) force (2,), N; none for a plain pusher."""
         return np.zeros(2)
 
     def force(self, t: float, object_pose: ArrayLike, object_velocity: ArrayLike) -> FloatArray:
         tt, pose, vel = self._check_call(t, object_pose, object_velocity)
-        e, lat_err, normal = self._frame(pose)
-        lateral = self._lateral(lat_err, normal)
+        e, proj = self._frame(pose)
+        lateral = self._lateral(pose, e, proj)
         lat_mag = float(np.hypot(*lateral))
         push_limit = math.sqrt(max(0.0, self.max_force**2 - lat_mag**2))
         v_along = float(self.handle_velocity(pose, vel) @ e)
@@ -382,9 +377,12 @@ class SteeringHuman(Pusher):
 
     ``F_lat = -steer_gain · e_lat · n``, with ``|F_lat| <= steer_share · max_force``,
 
-    where ``e_lat`` is the handle's signed lateral error (positive left of the path), so a
-    handle left of the path is pulled to the right. The limit applies to the total: the pull
-    is served first, the push gets at most ``sqrt(max_force² - |F_lat|²)``.
+    where ``e_lat`` is the signed lateral error (positive left of the path) of the handle, or
+    with ``lookahead > 0`` of the point ``lookahead`` metres ahead of the handle along the
+    object's heading (turned by ``heading_offset``): a human looks ahead, which also corrects
+    a heading error before the handle has drifted. A point left of the path is pulled to the
+    right. The limit applies to the total:
+    the pull is served first, the push gets at most ``sqrt(max_force² - |F_lat|²)``.
 
     Parameters
     ----------
@@ -396,6 +394,9 @@ class SteeringHuman(Pusher):
         Lateral stiffness, N/m, >= 0.
     steer_share : float
         Fraction of ``max_force`` the pull may take, in ``[0, 1]``.
+    lookahead : float
+        Distance ahead of the handle, along the object heading, at which the lateral error is
+        measured, m, >= 0 (0: at the handle).
     direction, heading_offset, feedforward, noise, speed_variation, handle :
         As for :class:`Pusher` (``direction`` defaults to ``"path"``).
     """
@@ -409,6 +410,7 @@ class SteeringHuman(Pusher):
         path: Path,
         steer_gain: float,
         steer_share: float = 0.5,
+        lookahead: float = 0.0,
         direction: Literal["heading", "path"] = "path",
         heading_offset: float = 0.0,
         feedforward: float = 0.0,
@@ -435,12 +437,27 @@ class SteeringHuman(Pusher):
         if share > 1.0:
             raise ValueError(f"steer_share: must be in [0, 1], got {steer_share!r}")
         self.steer_share = share
+        self.lookahead = check_positive("lookahead", lookahead, allow_zero=True)
+        self._s_hint_ahead: float | None = None
 
-    def _lateral(self, lateral_error: float | None, normal: FloatArray | None) -> FloatArray:
-        assert lateral_error is not None and normal is not None  # a path is always set here
+    def reset(self, rng: np.random.Generator) -> None:
+        super().reset(rng)
+        self._s_hint_ahead = None
+
+    def _lateral(self, pose: FloatArray, e: FloatArray, proj: PathProjection | None) -> FloatArray:
+        assert proj is not None and self.path is not None  # a path is always set here
+        t = proj.tangent
+        normal = np.array([-t[1], t[0]])
+        if self.lookahead > 0.0:
+            a = pose[2] + self.heading_offset
+            forward = np.array([math.cos(a), math.sin(a)])
+            ahead = self.path.project(self.handle_position(pose) + self.lookahead * forward, self._s_hint_ahead)
+            self._s_hint_ahead = float(ahead.s)
+            error = float(ahead.lateral_error)
+        else:
+            error = float(proj.lateral_error)
         limit = self.steer_share * self.max_force
-        pull = min(max(-self.steer_gain * lateral_error, -limit), limit)
-        return pull * normal
+        return min(max(-self.steer_gain * error, -limit), limit) * normal
 
 
 # -- recorded forces ---------------------------------------------------------------------------
