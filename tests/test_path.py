@@ -179,6 +179,12 @@ def test_hint_keeps_tracking_where_the_global_nearest_jumps() -> None:
     s_global = path.nearest(p)
     assert path.point(s_global)[1] == pytest.approx(0.4)  # the global answer is the other leg
     assert path.nearest(p, s_hint=1.4) == pytest.approx(1.5, abs=1e-12)  # the hint keeps the first
+    # a point sliding along the first leg, nearer to the second one all the way
+    s = 0.0
+    for x in np.linspace(0.1, 2.7, 120):
+        s = float(path.nearest([x, 0.22], s_hint=s))
+        assert s == pytest.approx(x, abs=1e-12)
+        assert path.point(path.nearest([x, 0.22]))[1] == pytest.approx(0.4)
 
 
 @pytest.mark.parametrize("name", ["slalom", "loop", "fillet", "spline"])

@@ -928,16 +928,16 @@ def loop_path(*, width: float = 3.0, height: float = 2.0, corner_radius: float =
     pieces: list[Path] = []
     pos = np.zeros(2)
     heading = 0.0
-    for k, ls in enumerate(straights):
+    for ls in straights:
         direction = np.array([math.cos(heading), math.sin(heading)])
         if ls > 1e-12:
-            end = np.round(pos + ls * direction, 15)
+            end = pos + ls * direction
             pieces.append(Line(pos, end))
             pos = end
         center = pos + r * np.array([-direction[1], direction[0]])
         arc = Arc(center, r, heading - 0.5 * math.pi, 0.5 * math.pi)
         pieces.append(arc)
-        pos = arc.end if k < 3 else np.zeros(2)
+        pos = arc.end
         heading += 0.5 * math.pi
     return CompositePath(pieces, closed=True)
 
