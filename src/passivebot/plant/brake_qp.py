@@ -94,35 +94,36 @@ def solve_brake_impulses(
         If daqp does not report an optimal solution (it cannot happen for a valid box QP).
     """
     m = W.shape[0]
-    lam = np.zeros(m)
-    on = np.flatnonzero(bounds > 0.0)
-    if on.size == 0:
-        ws = W @ v_free
-        return BrakeImpulses(v_free.copy(), lam, ws, np.zeros(m, dtype=bool))
-    Wa = W[on]
+    positive = bounds > 0.0
+    if not positive.any():
+        return BrakeImpulses(v_free.copy(), np.zeros(m), W @ v_free, np.zeros(m, dtype=bool))
+    every = bool(positive.all())
+    # Released brakes (b_i = 0) carry no impulse: leave them out of the QP.
+    on = None if every else np.flatnonzero(positive)
+    Wa = W if on is None else W[on]
+    b = bounds if on is None else bounds[on]
     X = A_inv @ Wa.T  # A^-1 W_a^T, (N, m_a)
     H = Wa @ X
     H = 0.5 * (H + H.T)
-    f = Wa @ v_free
-    delta = REGULARISATION * float(np.max(np.diag(H)))
-    Hr = H + delta * np.eye(on.size)
-    b = bounds[on]
-    x, _, exitflag, info = daqp.solve(Hr, f, np.zeros((0, on.size)), b.copy(), -b)
+    H.flat[:: H.shape[0] + 1] += REGULARISATION * H.diagonal().max()
+    x, _, exitflag, info = daqp.solve(H, Wa @ v_free, np.zeros((0, b.size)), b.copy(), -b)
     if exitflag != 1:
         raise RuntimeError(f"brake QP: daqp exit flag {exitflag} (expected 1, optimal)")
-    mult = np.asarray(info["lam"], dtype=float)
+    mult = info["lam"]
     at_bound = mult != 0.0
     # Slipping wheels carry exactly -b sgn(phi_dot); the sign is that of the box multiplier.
-    la = np.clip(np.asarray(x, dtype=float), -b, b)
-    la[at_bound] = np.sign(mult[at_bound]) * b[at_bound]
+    la = np.where(at_bound, np.sign(mult) * b, np.clip(x, -b, b))
     stick = ~at_bound
-    v = v_free + X[:, at_bound] @ la[at_bound]
-    if np.any(stick):
+    v = v_free + X @ np.where(at_bound, la, 0.0)
+    if stick.any():
         v = _project_stuck(A, Wa[stick], v)
+    if on is None:
+        return BrakeImpulses(v, la, W @ v, stick)
+    lam = np.zeros(m)
     lam[on] = la
-    ws = W @ v
     sticking = np.zeros(m, dtype=bool)
     sticking[on[stick]] = True
+    ws = W @ v
     return BrakeImpulses(v, lam, ws, sticking)
 
 

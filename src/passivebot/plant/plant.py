@@ -209,6 +209,13 @@ class Plant:
     # ------------------------------------------------------------------ checks
     def check_commands(self, brake_commands: ArrayLike) -> FloatArray:
         """Validated brake magnitudes (n, k); clipped to ``[0, tau_max]`` only if asked for."""
+        if (
+            type(brake_commands) is np.ndarray
+            and brake_commands.shape == self._shape
+            and brake_commands.dtype == np.float64
+            and bool(np.all((brake_commands >= 0.0) & (brake_commands <= self._tau_max)))
+        ):
+            return brake_commands.copy()  # fast path: NaN fails the comparisons and goes below
         cmd = check_array("brake_commands", brake_commands)
         if cmd.shape != self._shape:
             raise ValueError(f"brake_commands: must have shape {self._shape}, got shape {cmd.shape}")

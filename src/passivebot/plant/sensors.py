@@ -58,11 +58,14 @@ class OdometryModel:
         ``J_w^+ Δphi`` and applied at the mid-step heading (second-order accurate).
         """
         s = self.sensors
-        dphi = quantise(angles_after, s.encoder_counts) - quantise(angles_before, s.encoder_counts)
+        if s.encoder_counts == 0:
+            dphi = angles_after - angles_before
+        else:
+            dphi = quantise(angles_after, s.encoder_counts) - quantise(angles_before, s.encoder_counts)
         if s.odometry_increment_noise > 0.0:
             assert rng is not None
             dphi = dphi + rng.normal(0.0, s.odometry_increment_noise, size=dphi.shape)
-        d = np.einsum("kij,kj->ki", self.body_from_wheels, dphi)  # body (dx, dy, dpsi)
+        d = (self.body_from_wheels @ dphi[:, :, None])[:, :, 0]  # body (dx, dy, dpsi)
         mid = odometry[:, 2] + 0.5 * d[:, 2]
         c, sn = np.cos(mid), np.sin(mid)
         out = odometry.copy()
