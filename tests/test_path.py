@@ -36,6 +36,7 @@ def all_paths() -> dict[str, Path]:
         "fillet": from_waypoints([[0, 0], [2, 0], [2, 2], [0, 3]], corner_radius=0.5),
         "polyline": from_waypoints([[0, 0], [2, 0], [2, 2], [0, 3]]),
         "cw_arc": Arc((0.0, 0.0), 2.0, 0.5, -2.5),
+        "closed_spline": Spline([[0, 0], [3, 0], [3, 2], [1, 2.5], [-1, 1]], closed=True),
     }
 
 
@@ -245,6 +246,26 @@ def test_spline_curvature_against_a_circle() -> None:
     h = 1e-6
     fd = (sp.point(s + h) - sp.point(s - h)) / (2 * h)
     np.testing.assert_allclose(sp.tangent(s), fd, atol=1e-7)
+
+
+def test_closed_spline_is_c2_across_the_closure_and_tracks_over_laps() -> None:
+    a = np.linspace(0.0, 2 * math.pi, 9)[:-1]
+    sp = Spline(np.stack([2 * np.cos(a), np.sin(a)], 1), closed=True)  # an ellipse-like loop
+    assert sp.closed
+    assert sp.turning == pytest.approx(2 * math.pi, abs=1e-9)
+    e = 1e-7
+    for f in (sp.point, sp.tangent):
+        assert np.linalg.norm(f(sp.length - e) - f(e)) < 1e-6  # continuous where it closes
+    assert sp.curvature(sp.length - e) == pytest.approx(float(sp.curvature(e)), abs=1e-5)  # C2
+    np.testing.assert_allclose(sp.point(sp.length + 0.3), sp.point(0.3), atol=1e-12)
+    s, true_s = 0.0, np.linspace(0.0, 2.2 * sp.length, 300)
+    for q in sp.point(true_s):
+        s = float(sp.nearest(q, s_hint=s))
+    assert s == pytest.approx(true_s[-1], abs=1e-9)
+    with pytest.raises(
+        ValueError, match=re.escape("waypoints: a closed spline needs at least 3 distinct points, got 2")
+    ):
+        Spline([[0, 0], [1, 0]], closed=True)
 
 
 def test_from_waypoints_polyline_and_fillets() -> None:

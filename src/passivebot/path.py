@@ -480,20 +480,38 @@ class Spline(Path):
     waypoints : array-like, shape (n, 2)
         At least 2 points, m; consecutive points must differ.
     bc_type : {"not-a-knot", "natural"}
-        End conditions of the spline (see CubicSpline).
+        End conditions of an open spline (see CubicSpline).
+    closed : bool
+        If True, a periodic spline (C2 also where it closes) through the waypoints and back to
+        the first one (appended unless the last waypoint already repeats it); needs at least
+        3 distinct points. ``s`` then wraps around (see the module notes).
     """
 
     _SUB = 8  # sub-cells per knot interval (arc-length table and search cells)
     _gl_x, _gl_w = np.polynomial.legendre.leggauss(16)
 
-    def __init__(self, waypoints: ArrayLike, *, bc_type: Literal["not-a-knot", "natural"] = "not-a-knot") -> None:
+    def __init__(
+        self,
+        waypoints: ArrayLike,
+        *,
+        bc_type: Literal["not-a-knot", "natural"] = "not-a-knot",
+        closed: bool = False,
+    ) -> None:
         w = _check_waypoints("waypoints", waypoints)
         if bc_type not in ("not-a-knot", "natural"):
             raise ValueError(f"bc_type: must be 'not-a-knot' or 'natural', got {bc_type!r}")
+        self._waypoints = w
+        self._closed = bool(closed)
+        if self._closed:
+            if np.hypot(*(w[-1] - w[0])) > JOIN_TOL:
+                w = np.concatenate([w, w[:1]])
+            else:
+                w = np.concatenate([w[:-1], w[:1]])  # repeat the first point exactly
+            if w.shape[0] < 4:
+                raise ValueError(f"waypoints: a closed spline needs at least 3 distinct points, got {w.shape[0] - 1}")
         chords = np.hypot(*np.diff(w, axis=0).T)
         u = np.concatenate([[0.0], np.cumsum(chords)])
-        self._waypoints = w
-        self._cs = CubicSpline(u, w, bc_type=bc_type, axis=0)
+        self._cs = CubicSpline(u, w, bc_type="periodic" if self._closed else bc_type, axis=0)
         self._d1 = self._cs.derivative(1)
         self._d2 = self._cs.derivative(2)
         sub = np.linspace(0.0, 1.0, self._SUB + 1)[:-1]
@@ -505,12 +523,16 @@ class Spline(Path):
         self._h_nodes = np.unwrap(np.arctan2(t[:, 1], t[:, 0]))
 
     def __repr__(self) -> str:
-        return f"Spline(waypoints={_fmt(self._waypoints)})"
+        return f"Spline(waypoints={_fmt(self._waypoints)}, closed={self._closed})"
 
     @property
     def waypoints(self) -> FloatArray:
-        """The waypoints, shape (n, 2)."""
+        """The waypoints as given, shape (n, 2)."""
         return self._waypoints.copy()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
 
     @property
     def length(self) -> float:
