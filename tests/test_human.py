@@ -208,6 +208,18 @@ def test_same_seed_same_sequence_different_seed_differs() -> None:
     np.testing.assert_array_equal(first, run(h, 11, times))
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), v=st.floats(-1.0, 2.0), theta=st.floats(-4, 4))
+def test_property_noisy_pusher_never_pulls_and_stays_within_the_limit(seed: int, v: float, theta: float) -> None:
+    h = Pusher(0.5, 60.0, 20.0, noise=ForceNoise(std=15.0, time_constant=0.1))
+    h.reset(np.random.default_rng(seed))
+    e = np.array([math.cos(theta), math.sin(theta)])
+    for t in np.linspace(0.0, 1.0, 20):
+        f = h.force(t, [0.0, 0.0, theta], [v * e[0], v * e[1], 0.0])
+        assert f @ e >= -1e-12
+        assert np.linalg.norm(f) <= 20.0 + 1e-9
+
+
 def test_zero_std_gives_exactly_the_noiseless_force() -> None:
     times = np.linspace(0.0, 3.0, 50)
     clean = run(Pusher(0.5, 60.0, 40.0, feedforward=3.0), 5, times)

@@ -253,8 +253,8 @@ class Pusher(HumanModel):
     from the preferred speed ``v*`` and the handle's velocity ``v_h``; the force is ``F e``.
     The lower clip is the model's assumption that a human only pushes and never pulls back
     (a pusher who is too fast simply lets go). Optional :class:`ForceNoise` is added in the
-    world frame; the sum then keeps no backward component along ``e`` (still never pulling)
-    and is scaled down to ``max_force`` if larger.
+    world frame; the noisy push then keeps no backward component along ``e`` (still never
+    pulling) and is scaled down to ``max_force`` if larger.
 
     Parameters
     ----------
@@ -358,13 +358,14 @@ class Pusher(HumanModel):
         push_limit = math.sqrt(max(0.0, self.max_force**2 - lat_mag**2))
         v_along = float(self.handle_velocity(pose, vel) @ e)
         push = self.gain * (self.preferred_speed(tt) - v_along) + self.feedforward
-        f = min(max(push, 0.0), push_limit) * e + lateral
+        f = min(max(push, 0.0), push_limit) * e
         if self.noise.std == 0.0:
-            return f
+            return f + lateral
         f = f + self._ou.sample(tt)
         back = float(f @ e)
         if back < 0.0:  # never pull, even with a shaky hand
             f = f - back * e
+        f = f + lateral
         mag = float(np.hypot(*f))
         return f * (self.max_force / mag) if mag > self.max_force else f
 
@@ -381,8 +382,8 @@ class SteeringHuman(Pusher):
     with ``lookahead > 0`` of the point ``lookahead`` metres ahead of the handle along the
     object's heading (turned by ``heading_offset``): a human looks ahead, which also corrects
     a heading error before the handle has drifted. A point left of the path is pulled to the
-    right. The limit applies to the total:
-    the pull is served first, the push gets at most ``sqrt(max_force² - |F_lat|²)``.
+    right. The limit applies to the total: the pull is served first, the push gets at most
+    ``sqrt(max_force² - |F_lat|²)``; with noise, the noisy sum is scaled down to ``max_force``.
 
     Parameters
     ----------
