@@ -225,7 +225,7 @@ class Plant:
         if np.any(bad):
             i, j = (int(x) for x in np.argwhere(bad)[0])
             raise ValueError(
-                f"brake_commands: must lie in [0, tau_max={self._tau_max[i, j]}], got {cmd[i, j]!r} "
+                f"brake_commands: must lie in [0, tau_max={self._tau_max[i, j]}], got {float(cmd[i, j])!r} "
                 f"at robot {i}, wheel {j} (set clip_commands=True to clip)"
             )
         return np.array(cmd)
