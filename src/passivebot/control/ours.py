@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from passivebot.brakes import feasible_force_polygon
 from passivebot.control.controllers import RobotController
 from passivebot.control.estimation import ObjectEstimate
-from passivebot.control.plan import Reference
+from passivebot.control.plan import Plan, Reference
 from passivebot.control.virtual import object_frame, world_frame
 from passivebot.errors import check_array, check_positive
 from passivebot.kinematics import body_from_world, world_from_body
@@ -251,6 +251,21 @@ class CapacityController(RobotController):
 
     name = "capacity"
 
+    def __init__(self, plan: Plan, index: int) -> None:
+        super().__init__(plan, index)
+        # The polygon depends on the wheel speeds only through their sign pattern (rest,
+        # forward, backward per wheel), so it is computed once per pattern met.
+        self._polygons: dict[tuple[int, ...], FloatArray] = {}
+
+    def _polygon(self, wheel_speeds: FloatArray) -> FloatArray:
+        eps = self.robot.speed_eps
+        key = tuple(0 if abs(w) <= eps else (1 if w > 0 else 2) for w in wheel_speeds.tolist())
+        poly = self._polygons.get(key)
+        if poly is None:
+            poly = feasible_force_polygon(self.robot, wheel_speeds)
+            self._polygons[key] = poly
+        return poly
+
     def virtual_force_world(self, est: ObjectEstimate, ref: Reference, obs: RobotObservation) -> FloatArray:
         """This robot's planned force ``G_k``, world frame."""
         forces = self.all_virtual_forces(est, ref)
@@ -266,5 +281,5 @@ class CapacityController(RobotController):
         """Keep the planned moment on the exact polygon of this robot's current motion."""
         arm_world = world_from_body(est.heading, moment_arm(self.plan.r_re[self.index]))
         arm_robot = body_from_world(est.own_yaw, arm_world)
-        poly = feasible_force_polygon(self.robot, obs.wheel_speeds)
+        poly = self._polygon(np.asarray(obs.wheel_speeds, dtype=float))
         return moment_preserving_projection(poly, force_robot, arm_robot)
