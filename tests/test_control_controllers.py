@@ -113,10 +113,10 @@ def test_a_controller_reads_only_its_own_observation(name: str) -> None:
                 walk(v, depth + 1)
 
     walk(ctrl)
-    est = ctrl._estimator  # noqa: SLF001 - inspecting what it remembers
+    est = ctrl._estimator
     assert isinstance(est, ObjectEstimator)
     # The free controller estimates nothing; the others remember their own last joint reading.
-    assert est._last == (None if name == "free" else (obs[0].t, obs[0].joint_angle))  # noqa: SLF001
+    assert est._last == (None if name == "free" else (obs[0].t, obs[0].joint_angle))
 
 
 @pytest.mark.parametrize("name", sorted(CONTROLLERS))
@@ -290,5 +290,5 @@ def test_capacity_controller_polygon_cache_is_exact() -> None:
     for _ in range(200):
         w = robot.wheel_speeds(rng.normal(size=3)) * rng.choice([1.0, 1e-3, 10.0])
         w[rng.random(3) < 0.1] = 0.0
-        np.testing.assert_array_equal(ctrl._polygon(w), feasible_force_polygon(robot, w))  # noqa: SLF001
-    assert 1 < len(ctrl._polygons) <= 27  # noqa: SLF001
+        np.testing.assert_array_equal(ctrl._polygon(w), feasible_force_polygon(robot, w))
+    assert 1 < len(ctrl._polygons) <= 27
