@@ -148,6 +148,15 @@ def test_bad_animation_suffix_fails_before_simulating(monkeypatch: pytest.Monkey
     assert (res.exit_code, err_lines(res)) == (2, ["error: --out: suffix must be one of .mp4, .gif, got '.avi'"])
 
 
+def test_bad_formats() -> None:
+    res = invoke("run", "paper", "--formats", "png,jpg,bmp")
+    assert res.exit_code == 2
+    assert err_lines(res) == [
+        "error: --formats: unsupported format 'jpg'; choose from png, svg, pdf",
+        "error: --formats: unsupported format 'bmp'; choose from png, svg, pdf",
+    ]
+
+
 def test_bad_set_override() -> None:
     res = invoke("run", "paper", "--set", "duration")
     assert (res.exit_code, err_lines(res)) == (2, ["error: --set: expected KEY=VALUE, got 'duration'"])
@@ -236,20 +245,33 @@ def test_compare_json_prints_only_json_keyed_by_controller(short_yaml: Path, tmp
 
 def test_run_then_plot_then_animate(short_yaml: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
-    res = invoke("run", str(short_yaml), "--controller", "distributed", "--out", str(out))
+    res = invoke("run", str(short_yaml), "--controller", "distributed", "--out", str(out), "--formats", "png")
     assert res.exit_code == 0, res.output
     assert "rms_orientation_error_deg" in res.stdout
     result = load_result(out / "result")
     assert result.controller == "distributed"
-    assert (out / "feasible_polygons.png").exists() and (out / "brake_torques.svg").exists()
+    assert (out / "feasible_polygons.png").exists() and (out / "brake_torques.png").exists()
+    assert not (out / "forces.svg").exists()
+    assert json.loads((out / "metrics.json").read_text()) == {"distributed": pytest.approx(result.metrics)}
     # Re-running into the same directory replaces the result.
-    assert invoke("run", str(short_yaml), "--controller", "free", "--out", str(out)).exit_code == 0
+    res = invoke("run", str(short_yaml), "--controller", "free", "--out", str(out), "--formats", "png")
+    assert res.exit_code == 0, res.output
     assert load_result(out / "result").controller == "free"
 
     figs = tmp_path / "figs"
-    res = invoke("plot", str(out / "result"), "--out", str(figs))
+    res = invoke("plot", str(out / "result"), "--out", str(figs), "--formats", "svg")
     assert res.exit_code == 0, res.output
-    assert {p.name for p in figs.iterdir()} >= {"fig12_orientation_error.png", "forces.svg"}
+    assert {p.name for p in figs.iterdir()} == {
+        f"{n}.svg"
+        for n in (
+            "fig10_paths",
+            "fig11_orientation",
+            "fig12_orientation_error",
+            "forces",
+            "brake_torques",
+            "feasible_polygons",
+        )
+    }
 
     gif = tmp_path / "anim.gif"
     res = invoke("animate", str(out / "result"), "--out", str(gif), "--frames", "5", "--fps", "10")

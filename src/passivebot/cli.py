@@ -43,6 +43,7 @@ __all__ = [
     "metrics_markdown",
     "metrics_table",
     "parse_controllers",
+    "parse_formats",
     "run_controllers",
     "stdout_console",
     "write_outputs",
@@ -354,12 +355,33 @@ def _save_result(result: Result, directory: Path) -> None:
     result.save(directory, overwrite=True)
 
 
+def parse_formats(text: str) -> list[str]:
+    """Figure formats from ``"png,svg"``.
+
+    Raises
+    ------
+    CliError
+        On an empty list or an unsupported format.
+    """
+    from passivebot.plotting import FIGURE_FORMATS
+
+    fmts = list(dict.fromkeys(part.strip().lower() for part in text.split(",") if part.strip()))
+    if not fmts:
+        raise CliError(f"--formats: need at least one of {', '.join(FIGURE_FORMATS)}, got {text!r}")
+    bad = [f for f in fmts if f not in FIGURE_FORMATS]
+    if bad:
+        raise CliError([f"--formats: unsupported format {f!r}; choose from {', '.join(FIGURE_FORMATS)}" for f in bad])
+    return fmts
+
+
 def _check_out_dir(out: Path | None) -> None:
     if out is not None and out.exists() and not out.is_dir():
         raise CliError(f"--out: {out} exists and is not a directory")
 
 
-def write_outputs(results: Mapping[str, Result], out: Path, *, single: bool) -> list[Path]:
+def write_outputs(
+    results: Mapping[str, Result], out: Path, *, single: bool, formats: Sequence[str] = ("png", "svg")
+) -> list[Path]:
     """Write the results, figures and metrics files of a run or a comparison under ``out``.
 
     Layout: one result (``single``) goes to ``out/result/`` with all its figures in ``out``;
@@ -378,10 +400,10 @@ def write_outputs(results: Mapping[str, Result], out: Path, *, single: bool) -> 
             _save_result(res, target)
             written.append(target)
             if single:
-                written += plot_result(res, out)
+                written += plot_result(res, out, formats)
             bar.advance(task)
         if not single:
-            written += plot_comparison(results, out)
+            written += plot_comparison(results, out, formats)
         bar.advance(task)
     metrics = {name: res.metrics for name, res in results.items()}
     _write_text(out / "metrics.json", metrics_json(metrics) + "\n")
@@ -395,6 +417,7 @@ ScenarioArg = Annotated[
     str, typer.Argument(help="A built-in scenario name (see `passivebot scenarios`) or a YAML file.")
 ]
 DurationOpt = Annotated[float | None, typer.Option("--duration", help="Override the scenario's duration, s.", min=0.0)]
+FormatsOpt = Annotated[str, typer.Option("--formats", help="Figure formats, comma-separated: png, svg, pdf.")]
 SetOpt = Annotated[
     list[str] | None,
     typer.Option("--set", help="Override a scenario value, KEY=VALUE (YAML value), e.g. human.speed=0.4. Repeatable."),
@@ -413,8 +436,10 @@ def run(
     ] = None,
     duration: DurationOpt = None,
     set_: SetOpt = None,
+    formats: FormatsOpt = "png,svg",
 ) -> None:
     """Simulate one scenario with one controller and print its metrics."""
+    fmts = parse_formats(formats)
     if controller is not None:
         parse_controllers(controller)
     _check_out_dir(out)
@@ -423,7 +448,7 @@ def run(
     result = run_controllers(scen, [name])[name]
     stdout_console().print(metrics_table({name: result.metrics}, title=f"{scen.name} — {name}"))
     if out is not None:
-        write_outputs({name: result}, out, single=True)
+        write_outputs({name: result}, out, single=True, formats=fmts)
         _note(f"wrote {out}")
 
 
@@ -443,8 +468,10 @@ def compare(
     jobs: Annotated[int, typer.Option("--jobs", "-j", help="Simulations run in parallel (processes).")] = 1,
     duration: DurationOpt = None,
     set_: SetOpt = None,
+    formats: FormatsOpt = "png,svg",
 ) -> None:
     """Run a scenario with several controllers and compare their metrics."""
+    fmts = parse_formats(formats)
     names = parse_controllers(controllers)
     _check_out_dir(out)
     scen = load_with_overrides(scenario, duration, set_)
@@ -455,7 +482,7 @@ def compare(
     else:
         stdout_console().print(metrics_table(metrics, title=f"{scen.name}: controllers compared"))
     if out is not None:
-        write_outputs(results, out, single=False)
+        write_outputs(results, out, single=False, formats=fmts)
         _note(f"wrote {out}")
 
 
@@ -479,16 +506,18 @@ def _load_result_dir(path: Path) -> Result:
 def plot(
     result_dir: Annotated[Path, typer.Argument(help="A result directory (from run --out or compare --out).")],
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Where to write (default: RESULT_DIR).")] = None,
+    formats: FormatsOpt = "png,svg",
 ) -> None:
     """Draw every figure of a saved result."""
     from passivebot.plotting import plot_result
 
+    fmts = parse_formats(formats)
     result = _load_result_dir(result_dir)
     target = out or result_dir
     _check_out_dir(target)
     with _progress() as bar:
         bar.add_task("drawing figures", total=None)
-        written = plot_result(result, target)
+        written = plot_result(result, target, fmts)
     for p in written:
         _note(f"wrote {p}")
 
