@@ -173,6 +173,25 @@ def test_project_record_and_lateral_sign() -> None:
     assert one.s.shape == () and one.point.shape == (2,)
 
 
+@pytest.mark.parametrize("name", ["paper", "slalom", "loop", "fillet", "cw_arc"])
+def test_scalar_closed_forms_agree_with_the_vectorised_search(name: str) -> None:
+    # Lines and arcs answer tracking queries with plain-float closed forms; they must agree
+    # with the vectorised implementation on any sub-interval.
+    path = all_paths()[name]
+    assert path._has_scalar
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-3, 6, (300, 2))
+    lo = rng.uniform(0, path.length, 300)
+    hi = np.minimum(lo + rng.uniform(0, 2.0, 300), path.length)
+    s_vec = path._nearest_on(pts, lo, hi)
+    for i in range(300):
+        s, d2 = path._nearest_on_scalar(float(pts[i, 0]), float(pts[i, 1]), float(lo[i]), float(hi[i]))
+        d_vec = float(np.sum((path.point(s_vec[i]) - pts[i]) ** 2))
+        assert d2 == pytest.approx(d_vec, abs=1e-12)
+        assert lo[i] <= s <= hi[i]
+        assert float(np.sum((path.point(s) - pts[i]) ** 2)) == pytest.approx(d2, abs=1e-12)
+
+
 def test_hint_keeps_tracking_where_the_global_nearest_jumps() -> None:
     # A hairpin: two long legs 0.4 m apart.
     path = from_waypoints([[0, 0], [3, 0], [3, 0.4], [0, 0.4]], corner_radius=0.2)

@@ -22,6 +22,7 @@ Conventions
 
 from __future__ import annotations
 
+import bisect
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
@@ -135,6 +136,22 @@ class Path(ABC):
     @abstractmethod
     def _nearest_on(self, p: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
         """Arc length (N,) of the point nearest to ``p[i]`` among ``s`` in ``[lo[i], hi[i]]``."""
+
+    def _nearest_on_scalar(self, px: float, py: float, lo: float, hi: float) -> tuple[float, float]:
+        """Scalar :meth:`_nearest_on` for one point: (arc length, squared distance).
+
+        Lines and arcs override it with closed forms in plain floats (a tracking query then
+        costs tens of microseconds); this default goes through the vectorised hook.
+        """
+        p = np.array([[px, py]])
+        s = self._nearest_on(p, np.array([lo]), np.array([hi]))
+        q = self._point(s)[0]
+        return float(s[0]), float((q[0] - px) ** 2 + (q[1] - py) ** 2)
+
+    @property
+    def _has_scalar(self) -> bool:
+        """True if :meth:`_nearest_on_scalar` is a fast closed form."""
+        return False
 
     @abstractmethod
     def _grid(self) -> FloatArray:
@@ -252,8 +269,16 @@ class Path(ABC):
         out = np.array([self._nearest_near(flat[i], float(hint[i]), w) for i in range(n)])
         return out.reshape(shape)
 
+    def _cached_grid(self) -> FloatArray:
+        # Paths are immutable: build the search grid once.
+        grid: FloatArray | None = getattr(self, "_grid_cache", None)
+        if grid is None:
+            grid = self._grid()
+            self._grid_cache = grid
+        return grid
+
     def _unwrapped_nodes(self, lo: float, hi: float) -> FloatArray:
-        grid = self._grid()
+        grid = self._cached_grid()
         if self.closed:
             L = self.length
             k0, k1 = math.floor(lo / L), math.floor(hi / L)
@@ -275,12 +300,18 @@ class Path(ABC):
             lap = np.floor(0.5 * (c_lo + c_hi) / L) * L
         else:
             lap = np.zeros_like(c_lo)
-        b_lo = np.clip(c_lo - lap, 0.0, L)
-        b_hi = np.clip(c_hi - lap, 0.0, L)
+        b_lo = np.minimum(np.maximum(c_lo - lap, 0.0), L)
+        b_hi = np.minimum(np.maximum(c_hi - lap, 0.0), L)
         m = c_lo.size
-        s_base = self._nearest_on(np.broadcast_to(p, (m, 2)).copy(), b_lo, b_hi)
-        s_c = s_base + lap
-        d2 = np.sum((self._point(s_base) - p) ** 2, axis=1)
+        if self._has_scalar:
+            px, py = float(p[0]), float(p[1])
+            found = [self._nearest_on_scalar(px, py, a, b) for a, b in zip(b_lo.tolist(), b_hi.tolist(), strict=True)]
+            s_c = np.array([f[0] for f in found]) + lap
+            d2 = np.array([f[1] for f in found])
+        else:
+            s_base = self._nearest_on(np.broadcast_to(p, (m, 2)).copy(), b_lo, b_hi)
+            s_c = s_base + lap
+            d2 = np.sum((self._point(s_base) - p) ** 2, axis=1)
         # A cell minimum is a local minimum of the distance along the path if it is inside the
         # cell, or sits on a node where the neighbouring cell's minimum sits too, or on the
         # window's ends (where the distance may keep falling beyond: the best we may return).
@@ -351,6 +382,8 @@ class Line(Path):
         self._b = b
         self._L = L
         self._t = d / L
+        self._ax, self._ay = float(a[0]), float(a[1])
+        self._tx, self._ty = float(self._t[0]), float(self._t[1])
 
     def __repr__(self) -> str:
         return f"Line(start={_fmt(self._a)}, end={_fmt(self._b)})"
@@ -374,6 +407,17 @@ class Line(Path):
     def _nearest_on(self, p: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
         # The squared distance is convex in s: the clamped projection is the minimiser.
         return np.clip((p - self._a) @ self._t, lo, hi)
+
+    @property
+    def _has_scalar(self) -> bool:
+        return True
+
+    def _nearest_on_scalar(self, px: float, py: float, lo: float, hi: float) -> tuple[float, float]:
+        ax, ay = self._ax, self._ay
+        tx, ty = self._tx, self._ty
+        s = min(max((px - ax) * tx + (py - ay) * ty, lo), hi)
+        dx, dy = px - (ax + s * tx), py - (ay + s * ty)
+        return s, dx * dx + dy * dy
 
     def _grid(self) -> FloatArray:
         return np.array([0.0, self._L])
@@ -458,6 +502,25 @@ class Arc(Path):
         end = np.where(d_hi < d_lo, hi, lo)
         return np.where(inside, s_star, end)
 
+    @property
+    def _has_scalar(self) -> bool:
+        return True
+
+    def _nearest_on_scalar(self, px: float, py: float, lo: float, hi: float) -> tuple[float, float]:
+        cx, cy = float(self._c[0]), float(self._c[1])
+        r, sign, a0 = self._r, self._sign, self._a0
+
+        def d2_at(s: float) -> float:
+            phi = a0 + sign * s / r
+            dx, dy = px - (cx + r * math.cos(phi)), py - (cy + r * math.sin(phi))
+            return dx * dx + dy * dy
+
+        s_star = r * ((sign * (math.atan2(py - cy, px - cx) - a0)) % _TWO_PI)
+        if lo <= s_star <= hi:
+            return s_star, d2_at(s_star)
+        d_lo, d_hi = d2_at(lo), d2_at(hi)
+        return (hi, d_hi) if d_hi < d_lo else (lo, d_lo)
+
     def _grid(self) -> FloatArray:
         # Cells of at most π/4: the distance to a point has at most one local minimum per cell.
         n = max(1, math.ceil(abs(self._sweep) / (0.25 * math.pi)))
@@ -521,6 +584,7 @@ class Spline(Path):
         self._L = float(self._s_nodes[-1])
         t = self._d1(self._u_nodes)
         self._h_nodes = np.unwrap(np.arctan2(t[:, 1], t[:, 0]))
+        self._inv_speed_nodes = 1.0 / np.hypot(t[:, 0], t[:, 1])
 
     def __repr__(self) -> str:
         return f"Spline(waypoints={_fmt(self._waypoints)}, closed={self._closed})"
@@ -565,8 +629,19 @@ class Spline(Path):
         j = np.clip(np.searchsorted(self._s_nodes, flat, side="right") - 1, 0, self._s_nodes.size - 2)
         u0, u1 = self._u_nodes[j], self._u_nodes[j + 1]
         s0, s1 = self._s_nodes[j], self._s_nodes[j + 1]
-        u = u0 + (flat - s0) / (s1 - s0) * (u1 - u0)
-        tol = 1e-13 * max(1.0, self._L)
+        # Cubic Hermite start from the tabulated du/ds = 1/|c'|, then Newton (quadratic: once
+        # the error is below 1e-8 m, one more step leaves it far below 1e-12 m).
+        h = s1 - s0
+        x = (flat - s0) / h
+        m0, m1 = h * self._inv_speed_nodes[j], h * self._inv_speed_nodes[j + 1]
+        u = (
+            (2 * x**3 - 3 * x**2 + 1) * u0
+            + (x**3 - 2 * x**2 + x) * m0
+            + (-2 * x**3 + 3 * x**2) * u1
+            + (x**3 - x**2) * m1
+        )
+        u = np.clip(u, u0, u1)
+        tol = 1e-8 * max(1.0, self._L)
         for _ in range(12):
             err = s0 + self._gl_integral(u0, u) - flat
             u = np.clip(u - err / self._speed(u), u0, u1)
@@ -707,6 +782,7 @@ class CompositePath(Path):
         lengths = np.array([seg.length for seg in segs])
         self._offsets = np.concatenate([[0.0], np.cumsum(lengths)])
         self._L = float(self._offsets[-1])
+        self._offsets_list = self._offsets.tolist()
         # 2π shifts that make the heading continuous across the joints.
         shift = np.zeros(len(segs))
         for i in range(1, len(segs)):
@@ -764,21 +840,44 @@ class CompositePath(Path):
         return self._dispatch(s, "_curvature", 1)
 
     def _nearest_on(self, p: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
-        best_s = np.clip(lo, 0.0, self._L).astype(float)
+        best_s = np.minimum(np.maximum(lo, 0.0), self._L)
         best_d = np.full(lo.size, np.inf)
-        for i, seg in enumerate(self._segs):
+        # Only the pieces that meet [min lo, max hi] (a tracking query touches two or three).
+        first = int(np.searchsorted(self._offsets, lo.min(), side="right")) - 1
+        last = int(np.searchsorted(self._offsets, hi.max(), side="left"))
+        for i in range(max(first, 0), min(last, len(self._segs) - 1) + 1):
+            seg = self._segs[i]
             a, b = self._offsets[i], self._offsets[i + 1]
             rows = np.flatnonzero((lo <= b) & (hi >= a))
             if rows.size == 0:
                 continue
-            sub_lo = np.clip(lo[rows], a, b) - a
-            sub_hi = np.clip(hi[rows], a, b) - a
+            sub_lo = np.minimum(np.maximum(lo[rows], a), b) - a
+            sub_hi = np.minimum(np.maximum(hi[rows], a), b) - a
             s_loc = seg._nearest_on(p[rows], sub_lo, sub_hi)
             d = np.sum((seg._point(s_loc) - p[rows]) ** 2, axis=1)
             better = d < best_d[rows]
             best_s[rows[better]] = s_loc[better] + a
             best_d[rows[better]] = d[better]
         return best_s
+
+    @property
+    def _has_scalar(self) -> bool:
+        return all(seg._has_scalar for seg in self._segs)
+
+    def _nearest_on_scalar(self, px: float, py: float, lo: float, hi: float) -> tuple[float, float]:
+        off = self._offsets_list
+        n = len(self._segs)
+        first = min(max(bisect.bisect_right(off, lo) - 1, 0), n - 1)
+        last = min(bisect.bisect_left(off, hi), n) - 1
+        best = (min(max(lo, 0.0), self._L), math.inf)
+        for i in range(first, max(first, last) + 1):
+            a, b = off[i], off[i + 1]
+            if lo > b or hi < a:
+                continue
+            s, d2 = self._segs[i]._nearest_on_scalar(px, py, min(max(lo, a), b) - a, min(max(hi, a), b) - a)
+            if d2 < best[1]:
+                best = (s + a, d2)
+        return best
 
     def _grid(self) -> FloatArray:
         parts = [seg._grid()[:-1] + off for seg, off in zip(self._segs, self._offsets[:-1], strict=True)]
