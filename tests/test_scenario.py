@@ -68,9 +68,16 @@ def edited(path: str, value: Any) -> dict[str, Any]:
         ("robots[0].mass", True, "robots[0].mass: must be a number, got true"),
         ("object.mass", float("nan"), "object.mass: must be finite, got nan"),
         ("object.mass", float("inf"), "object.mass: must be finite, got inf"),
-        ("human.speed", -0.1, "human.speed: must be > 0, got -0.1"),
+        ("human.speed", -0.1, "human.speed: must be >= 0, got -0.1"),
+        ("human.direction", "sideways", "human.direction: must be one of 'heading' or 'path', got 'sideways'"),
+        ("human.noise.std", -2, "human.noise.std: must be >= 0, got -2"),
+        ("human.speed_variation.fraction", 1.0, "human.speed_variation.fraction: must be < 1, got 1.0"),
         ("human.model", "walker", "human.model: must be one of 'pusher', 'steering', 'recorded', got 'walker'"),
-        ("path.kind", "zigzag", "path.kind: must be one of 'paper', 'slalom', 'loop', 'line', 'waypoints', got 'zigzag'"),
+        (
+            "path.kind",
+            "zigzag",
+            "path.kind: must be one of 'paper', 'slalom', 'loop', 'line', 'waypoints', got 'zigzag'",
+        ),
         ("path.length", 0, "path.length: must be > 0, got 0"),
         ("robots[0].attachment", [1.0], "robots[0].attachment: must have at least 2 items, got [1.0]"),
         ("robots[0].attachment", [1, 2, 3], "robots[0].attachment: must have at most 2 items, got [1, 2, 3]"),
@@ -153,8 +160,13 @@ def test_singular_wheel_layout_is_rejected() -> None:
 
 
 def test_recorded_human_checks_lengths_and_order() -> None:
-    d = edited("human", {"model": "recorded", "times": [0.0, 1.0], "forces": [[1, 0]]})
-    assert problems(d) == ["human: times and forces must have the same length, got 2 and 1"]
+    d = edited("human", {"model": "recorded", "times": [0.0, 1.0, 2.0], "forces": [[1, 0], [2, 0]]})
+    assert problems(d) == ["human: times and forces must have the same length, got 3 and 2"]
+    d = edited("human", {"model": "recorded", "times": [0.0], "forces": [[1, 0]]})
+    assert problems(d) == [
+        "human.times: must have at least 2 items, got [0.0]",
+        "human.forces: must have at least 2 items, got [[1, 0]]",
+    ]
     d = edited("human", {"model": "recorded", "times": [0.0, 0.0], "forces": [[1, 0], [2, 0]]})
     assert problems(d) == ["human: times must increase strictly, got [0.0, 0.0]"]
 

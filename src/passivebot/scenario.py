@@ -49,6 +49,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 if TYPE_CHECKING:
+    from passivebot.control import Plan
+    from passivebot.human import HumanModel
     from passivebot.path import Path
     from passivebot.plant import PlantParams
 
@@ -141,36 +143,62 @@ class ObjectSpec(_Model):
         return self
 
 
+class ForceNoiseSpec(_Model):
+    """Ornstein–Uhlenbeck noise on the human's force: stationary std (N), correlation time (s)."""
+
+    std: NonNegative = 0.0
+    time_constant: Positive = 0.5
+
+
+class SpeedVariationSpec(_Model):
+    """Random changes of the preferred speed: ``speed (1 + fraction U)``, redrawn on average
+    every ``mean_interval`` s."""
+
+    fraction: Annotated[float, Field(strict=True, ge=0, lt=1)] = 0.0
+    mean_interval: Positive = 3.0
+
+
 class _HumanBase(_Model):
+    # Handle point in the object frame, m.
     handle: Vec2 = (-0.6, 0.0)
 
 
 class PusherSpec(_HumanBase):
-    """A human who pushes along the path toward a desired speed (force saturates)."""
+    """A human who pushes toward a preferred speed (:class:`passivebot.human.Pusher`):
+    ``F = clip(gain (speed - v_h . e) + feedforward, 0, max_force)`` along ``e``, the object
+    heading (``direction: heading``) or the path tangent (``path``), turned by
+    ``heading_offset_deg``."""
 
     model: Literal["pusher"]
-    speed: Positive = 0.3
+    speed: NonNegative = 0.3
     gain: Positive = 60.0
     max_force: Positive = 60.0
+    direction: Literal["heading", "path"] = "heading"
+    heading_offset_deg: Real = 0.0
+    feedforward: NonNegative = 0.0
+    noise: ForceNoiseSpec = ForceNoiseSpec()
+    speed_variation: SpeedVariationSpec = SpeedVariationSpec()
 
 
-class SteeringSpec(_HumanBase):
-    """A human who pushes toward a desired speed and also steers toward a look-ahead point."""
+class SteeringSpec(PusherSpec):
+    """A pusher who also pulls the handle back to the path (:class:`passivebot.human.SteeringHuman`):
+    lateral stiffness ``steer_gain`` (N/m), at most ``steer_share`` of ``max_force``."""
 
-    model: Literal["steering"]
-    speed: Positive = 0.3
-    gain: Positive = 60.0
-    max_force: Positive = 60.0
+    model: Literal["steering"]  # type: ignore[assignment]
+    direction: Literal["heading", "path"] = "path"
     steer_gain: NonNegative = 100.0
-    lookahead: Positive = 0.5
+    steer_share: Annotated[float, Field(strict=True, ge=0, le=1)] = 0.5
 
 
 class RecordedSpec(_HumanBase):
-    """A recorded force history, world frame, interpolated linearly in time."""
+    """A recorded force history (:class:`passivebot.human.RecordedForce`), linearly
+    interpolated, zero outside the record: ``times`` (s) and ``forces`` ``[fx, fy]`` (N) in
+    ``frame``."""
 
     model: Literal["recorded"]
-    times: tuple[NonNegative, ...] = Field(min_length=1)
-    forces: tuple[Vec2, ...] = Field(min_length=1)
+    times: tuple[NonNegative, ...] = Field(min_length=2)
+    forces: tuple[Vec2, ...] = Field(min_length=2)
+    frame: Literal["world", "object"] = "world"
 
     @model_validator(mode="after")
     def _consistent(self) -> RecordedSpec:
@@ -785,14 +813,15 @@ def build_plan(scenario: Scenario, controller_name: str | None = None, *, path: 
     -------
     passivebot.control.Plan
     """
-    from passivebot.control import CONTROLLERS, Plan
+    from passivebot import control
 
+    CONTROLLERS = control.CONTROLLERS
     if controller_name is not None and controller_name not in CONTROLLERS:
         raise ValueError(f"controller: must be one of {', '.join(sorted(CONTROLLERS))}, got {controller_name!r}")
     p = build_path(scenario) if path is None else path
     offset = math.radians(scenario.path.orientation_offset_deg)
     c = scenario.controller
-    return Plan(
+    return control.Plan(
         robots=tuple(_omni_robot(r.layout) for r in scenario.robots),
         attachments=np.array([r.attachment for r in scenario.robots], dtype=float),
         path=p,
@@ -802,3 +831,41 @@ def build_plan(scenario: Scenario, controller_name: str | None = None, *, path: 
         control_period=scenario.control_period,
         v_eps=c.v_eps,
     )
+
+
+def build_human(scenario: Scenario, path: Path) -> HumanModel:
+    """The human operator model, with its handle on the object.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    path : passivebot.path.Path
+        The desired path (a steering human steers to it; a pusher may push along it).
+
+    Returns
+    -------
+    passivebot.human.HumanModel
+        Not yet reset: call ``reset(rng)`` before the run.
+    """
+    from passivebot import human as hm
+
+    spec = scenario.human
+    if isinstance(spec, RecordedSpec):
+        f = np.asarray(spec.forces, dtype=float)
+        return hm.RecordedForce(spec.times, f[:, 0], f[:, 1], frame=spec.frame, handle=spec.handle)
+    common: dict[str, Any] = {
+        "direction": spec.direction,
+        "path": path,
+        "heading_offset": math.radians(spec.heading_offset_deg),
+        "feedforward": spec.feedforward,
+        "noise": hm.ForceNoise(std=spec.noise.std, time_constant=spec.noise.time_constant),
+        "speed_variation": hm.SpeedVariation(
+            fraction=spec.speed_variation.fraction, mean_interval=spec.speed_variation.mean_interval
+        ),
+        "handle": spec.handle,
+    }
+    if isinstance(spec, SteeringSpec):
+        return hm.SteeringHuman(
+            spec.speed, spec.gain, spec.max_force, steer_gain=spec.steer_gain, steer_share=spec.steer_share, **common
+        )
+    return hm.Pusher(spec.speed, spec.gain, spec.max_force, **common)
