@@ -267,6 +267,12 @@ def test_time_must_not_decrease_and_reset_is_required_for_randomness() -> None:
     h.force(1.0, REST, REST)
     with pytest.raises(ValueError, match=re.escape("t: must not decrease between calls, got 0.5 after 1.0")):
         h.force(0.5, REST, REST)
+    with pytest.raises(ValueError, match=re.escape("object_pose: must be finite, got [ 0. nan  0.]")):
+        h.force(2.0, [0.0, math.nan, 0.0], REST)
+    with pytest.raises(
+        ValueError, match=re.escape("object_pose/object_velocity: must have shape (3,), got (2,) and (3,)")
+    ):
+        h.force(2.0, [0.0, 0.0], REST)
     with pytest.raises(RuntimeError, match=re.escape("OUForceNoise: call reset(rng) before sampling")):
         Pusher(0.5, 60.0, 40.0, noise=ForceNoise(std=1.0)).force(0.0, REST, REST)
 

@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from passivebot.errors import check_array, check_positive
 from passivebot.kinematics import rot2
-from passivebot.path import Path, PathProjection
+from passivebot.path import Path
 
 __all__ = [
     "ForceNoise",
@@ -43,6 +43,14 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+
+def _foot(path: Path, p: FloatArray, s_hint: float | None) -> tuple[float, FloatArray, float]:
+    """Arc length, unit tangent (2,) and signed lateral error (m, left > 0) of ``p`` on ``path``."""
+    s = float(path.nearest(p, s_hint))
+    q = path.point(s)
+    t = path.tangent(s)
+    return s, t, float(t[0] * (p[1] - q[1]) - t[1] * (p[0] - q[0]))
 
 
 # -- randomness --------------------------------------------------------------------------------
@@ -189,6 +197,7 @@ class HumanModel(ABC):
         if h.shape != (2,):
             raise ValueError(f"handle: must have shape (2,), got shape {h.shape}")
         self._handle = h
+        self._hx, self._hy = float(h[0]), float(h[1])
         self._t_last: float | None = None
 
     @property
@@ -214,26 +223,36 @@ class HumanModel(ABC):
             ``(ẋ, ẏ, θ̇)``, world frame (m/s, m/s, rad/s).
         """
 
+    def _rotated_handle(self, theta: float) -> tuple[float, float]:
+        c, s = math.cos(theta), math.sin(theta)
+        hx, hy = self._hx, self._hy
+        return c * hx - s * hy, s * hx + c * hy
+
     def handle_position(self, object_pose: ArrayLike) -> FloatArray:
         """World position (2,) of the handle, m: ``p_o + R(θ) h``."""
-        pose = np.asarray(object_pose, dtype=float)
-        return np.asarray(pose[:2] + rot2(pose[2]) @ self._handle)
+        x, y, theta = (float(v) for v in np.asarray(object_pose, dtype=float).reshape(3))
+        rx, ry = self._rotated_handle(theta)
+        return np.array([x + rx, y + ry])
 
     def handle_velocity(self, object_pose: ArrayLike, object_velocity: ArrayLike) -> FloatArray:
         """World velocity (2,) of the handle, m/s: ``v_o + θ̇ × R(θ) h``."""
-        pose = np.asarray(object_pose, dtype=float)
-        vel = np.asarray(object_velocity, dtype=float)
-        rh = rot2(pose[2]) @ self._handle
-        return np.asarray(vel[:2] + vel[2] * np.array([-rh[1], rh[0]]))
+        theta = float(np.asarray(object_pose, dtype=float).reshape(3)[2])
+        vx, vy, omega = (float(v) for v in np.asarray(object_velocity, dtype=float).reshape(3))
+        rx, ry = self._rotated_handle(theta)
+        return np.array([vx - omega * ry, vy + omega * rx])
 
     def _check_call(
         self, t: float, object_pose: ArrayLike, object_velocity: ArrayLike
     ) -> tuple[float, FloatArray, FloatArray]:
-        tt = float(check_array("t", t))
-        pose = check_array("object_pose", object_pose, last=(3,))
-        vel = check_array("object_velocity", object_velocity, last=(3,))
+        tt = float(t)
+        pose = np.asarray(object_pose, dtype=float)
+        vel = np.asarray(object_velocity, dtype=float)
         if pose.shape != (3,) or vel.shape != (3,):
             raise ValueError(f"object_pose/object_velocity: must have shape (3,), got {pose.shape} and {vel.shape}")
+        if not (math.isfinite(tt) and math.isfinite(float(pose @ pose + vel @ vel))):
+            check_array("t", tt)
+            check_array("object_pose", pose)
+            check_array("object_velocity", vel)
         if self._t_last is not None and tt < self._t_last:
             raise ValueError(f"t: must not decrease between calls, got {tt!r} after {self._t_last!r}")
         self._t_last = tt
@@ -332,28 +351,26 @@ class Pusher(HumanModel):
         """Preferred speed ``v*`` in m/s at time ``t`` (s) (advances the random speed process)."""
         return self.speed * self._speed.factor(float(t))
 
-    def _frame(self, pose: FloatArray) -> tuple[FloatArray, PathProjection | None]:
-        """Push direction ``e`` (2,) and, with a path, the handle's projection onto it."""
+    def _frame(self, pose: FloatArray) -> tuple[FloatArray, tuple[FloatArray, float] | None]:
+        """Push direction ``e`` (2,) and, with a path, the tangent (2,) and lateral error (m) there."""
         if self.path is None:
             a = pose[2] + self.heading_offset
             return np.array([math.cos(a), math.sin(a)]), None
-        proj = self.path.project(self.handle_position(pose), self._s_hint)
-        self._s_hint = float(proj.s)
+        self._s_hint, t, lateral_error = _foot(self.path, self.handle_position(pose), self._s_hint)
         if self.direction == "path":
-            t = proj.tangent
             c, s = math.cos(self.heading_offset), math.sin(self.heading_offset)
-            return np.array([c * t[0] - s * t[1], s * t[0] + c * t[1]]), proj
+            return np.array([c * t[0] - s * t[1], s * t[0] + c * t[1]]), (t, lateral_error)
         a = pose[2] + self.heading_offset
-        return np.array([math.cos(a), math.sin(a)]), proj
+        return np.array([math.cos(a), math.sin(a)]), (t, lateral_error)
 
-    def _lateral(self, pose: FloatArray, e: FloatArray, proj: PathProjection | None) -> FloatArray:
+    def _lateral(self, pose: FloatArray, e: FloatArray, foot: tuple[FloatArray, float] | None) -> FloatArray:
         """Lateral (steering) force (2,), N; none for a plain pusher."""
         return np.zeros(2)
 
     def force(self, t: float, object_pose: ArrayLike, object_velocity: ArrayLike) -> FloatArray:
         tt, pose, vel = self._check_call(t, object_pose, object_velocity)
-        e, proj = self._frame(pose)
-        lateral = self._lateral(pose, e, proj)
+        e, foot = self._frame(pose)
+        lateral = self._lateral(pose, e, foot)
         lat_mag = float(np.hypot(*lateral))
         push_limit = math.sqrt(max(0.0, self.max_force**2 - lat_mag**2))
         v_along = float(self.handle_velocity(pose, vel) @ e)
@@ -445,18 +462,15 @@ class SteeringHuman(Pusher):
         super().reset(rng)
         self._s_hint_ahead = None
 
-    def _lateral(self, pose: FloatArray, e: FloatArray, proj: PathProjection | None) -> FloatArray:
-        assert proj is not None and self.path is not None  # a path is always set here
-        t = proj.tangent
+    def _lateral(self, pose: FloatArray, e: FloatArray, foot: tuple[FloatArray, float] | None) -> FloatArray:
+        assert foot is not None and self.path is not None  # a path is always set here
+        t, error = foot
         normal = np.array([-t[1], t[0]])
         if self.lookahead > 0.0:
             a = pose[2] + self.heading_offset
             forward = np.array([math.cos(a), math.sin(a)])
-            ahead = self.path.project(self.handle_position(pose) + self.lookahead * forward, self._s_hint_ahead)
-            self._s_hint_ahead = float(ahead.s)
-            error = float(ahead.lateral_error)
-        else:
-            error = float(proj.lateral_error)
+            ahead = self.handle_position(pose) + self.lookahead * forward
+            self._s_hint_ahead, _, error = _foot(self.path, ahead, self._s_hint_ahead)
         limit = self.steer_share * self.max_force
         return min(max(-self.steer_gain * error, -limit), limit) * normal
 
