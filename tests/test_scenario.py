@@ -87,8 +87,11 @@ def edited(path: str, value: Any) -> dict[str, Any]:
         ("seed", 1.5, "seed: must be an integer, got 1.5"),
         ("seed", -1, "seed: must be >= 0, got -1"),
         ("sensors.wheel_speed_noise_std", -1.0, "sensors.wheel_speed_noise_std: must be >= 0, got -1.0"),
-        ("brakes.faults", [{"robot": 0, "wheel": 0, "mode": "melted"}],
-         "brakes.faults[0].mode: must be one of 'stuck_zero' or 'stuck_value', got 'melted'"),
+        (
+            "brakes.faults",
+            [{"robot": 0, "wheel": 0, "mode": "melted"}],
+            "brakes.faults[0].mode: must be one of 'stuck_zero' or 'stuck_value', got 'melted'",
+        ),
         ("robots", [], "robots: must have at least 1 item, got []"),
         ("object", {"mass": 20.0}, "object: give either size [l, w] or inertia, not both or neither"),
         ("controller", [1], "controller: must be a mapping, got [1]"),
@@ -331,3 +334,98 @@ def test_initial_pose_applies_the_offset_in_the_path_start_frame() -> None:
 
 def test_scenario_type() -> None:
     assert isinstance(load_scenario("single"), Scenario)
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_builtin_builds_everything_from_its_values(name: str) -> None:
+    from passivebot.control import Plan
+    from passivebot.human import Pusher
+    from passivebot.scenario import build_human, build_path, build_plan, build_plant_params
+
+    s = load_scenario(name)
+    path = build_path(s)
+    params = build_plant_params(s)
+    assert params.n_robots == len(s.robots)
+    assert params.dt == s.dt
+    np.testing.assert_array_equal(params.attachments, [r.attachment for r in s.robots])
+    assert params.handles == (s.human.handle,)
+    assert [r.mass for r in params.robots] == [r.mass for r in s.robots]
+    assert params.object.mass == s.object.mass
+    l, w = s.object.size  # type: ignore[misc]
+    assert params.object.yaw_inertia == pytest.approx(s.object.mass * (l * l + w * w) / 12)
+    np.testing.assert_allclose(
+        params.robots[0].robot.wheel_angles, np.radians(s.robots[0].layout.wheel_angles_deg), atol=1e-15
+    )
+    plan = build_plan(s, s.controller.name, path=path)
+    assert isinstance(plan, Plan)
+    np.testing.assert_array_equal(plan.kp, s.controller.kp * np.eye(2))
+    np.testing.assert_array_equal(plan.kd, s.controller.kd * np.eye(2))
+    assert plan.control_period == s.control_period
+    human = build_human(s, path)
+    assert isinstance(human, Pusher)
+    np.testing.assert_array_equal(human.handle, s.human.handle)
+    assert human.speed == s.human.speed  # type: ignore[union-attr]
+
+
+def test_path_kinds_have_their_closed_form_lengths() -> None:
+    from passivebot.scenario import build_path
+
+    def length(spec: dict[str, Any]) -> float:
+        return build_path(scenario_from_dict(edited("path", spec))).length
+
+    assert length({"kind": "paper"}) == pytest.approx(3.0 + 0.75 * math.pi)
+    assert length({"kind": "slalom"}) == pytest.approx(1.2 + 1.5 * math.pi)
+    assert length({"kind": "loop", "width": 3.0, "height": 2.0, "corner_radius": 0.5}) == pytest.approx(
+        10.0 - (8 - 2 * math.pi) * 0.5
+    )
+    assert length({"kind": "line", "length": 2.5, "heading_deg": 30.0}) == pytest.approx(2.5)
+    assert length({"kind": "waypoints", "points": [[0, 0], [3, 0], [3, 4]]}) == pytest.approx(7.0)
+    # Rounded corner of radius r at 90°: 2 r cut away, a quarter circle added.
+    assert length({"kind": "waypoints", "points": [[0, 0], [3, 0], [3, 4]], "corner_radius": 1.0}) == (
+        pytest.approx(7.0 - 2.0 + 0.5 * math.pi)
+    )
+
+
+def test_orientation_offset_reaches_the_plan() -> None:
+    from passivebot.scenario import build_path, build_plan
+
+    s = scenario_from_dict(edited("path", {"kind": "paper", "orientation_offset_deg": 90.0}))
+    plan = build_plan(s, path=build_path(s))
+    heading, rate = plan.desired_heading(2.0)  # on the arc, curvature 1/1.5
+    assert heading == pytest.approx(float(build_path(s).heading(2.0)) + 0.5 * math.pi)
+    assert rate == pytest.approx(1 / 1.5)
+    plain = scenario_from_dict(base())
+    assert build_plan(plain).orientation is None  # the tangent, as in the paper
+
+
+def test_steering_and_recorded_humans_are_built() -> None:
+    from passivebot.human import RecordedForce, SteeringHuman
+    from passivebot.scenario import build_human, build_path
+
+    s = scenario_from_dict(edited("human", {"model": "steering", "steer_gain": 50.0, "steer_share": 0.4}))
+    h = build_human(s, build_path(s))
+    assert isinstance(h, SteeringHuman)
+    assert (h.steer_gain, h.steer_share, h.direction) == (50.0, 0.4, "path")
+    rec = {"model": "recorded", "times": [0.0, 2.0], "forces": [[0.0, 0.0], [10.0, -4.0]], "handle": [-0.5, 0.0]}
+    s = scenario_from_dict(edited("human", rec))
+    h2 = build_human(s, build_path(s))
+    assert isinstance(h2, RecordedForce)
+    h2.reset(np.random.default_rng(0))
+    np.testing.assert_allclose(h2.force(0.5, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]), [2.5, -1.0])
+
+
+def test_plant_params_carry_faults_lag_and_sensors() -> None:
+    from passivebot.scenario import build_plant_params
+
+    d = base()
+    d["brakes"] = {"lag": 0.02, "faults": [{"robot": 1, "wheel": 2, "mode": "stuck_value", "value": 1.5, "at": 3.0}]}
+    d["sensors"] = {"encoder_counts": 2048, "wheel_speed_noise_std": 0.01, "odometry_radius_error": -0.01}
+    p = build_plant_params(scenario_from_dict(d))
+    assert p.brake_time_constant == 0.02
+    (f,) = p.brake_failures
+    assert (f.robot, f.wheel, f.mode, f.value, f.start_time) == (1, 2, "stuck_value", 1.5, 3.0)
+    assert (p.sensors.encoder_counts, p.sensors.wheel_speed_noise, p.sensors.odometry_radius_error) == (
+        2048,
+        0.01,
+        -0.01,
+    )

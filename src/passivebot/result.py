@@ -199,9 +199,7 @@ class Result:
 
 #: Names of the array fields of :class:`Result`, in declaration order.
 ARRAY_FIELDS: tuple[str, ...] = tuple(
-    f.name
-    for f in fields(Result)
-    if f.name not in ("controller", "scenario", "seed", "version", "metrics")
+    f.name for f in fields(Result) if f.name not in ("controller", "scenario", "seed", "version", "metrics")
 )
 
 

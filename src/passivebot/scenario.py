@@ -351,9 +351,7 @@ class Scenario(_Model):
         problems: list[str] = []
         names = _controller_names()
         if self.controller.name not in names:
-            problems.append(
-                f"controller.name: must be one of {', '.join(names)}, got {self.controller.name!r}"
-            )
+            problems.append(f"controller.name: must be one of {', '.join(names)}, got {self.controller.name!r}")
         if self.control_period < self.dt * (1 - 1e-9):
             problems.append(f"control_period: must be >= dt ({self.dt!r}), got {self.control_period!r}")
         if 1.0 / self.record_rate < self.dt * (1 - 1e-9):
@@ -374,9 +372,7 @@ class Scenario(_Model):
                 continue
             k = len(self.robots[f.robot].layout.wheel_angles_deg)
             if f.wheel >= k:
-                problems.append(
-                    f"brakes.faults[{i}].wheel: must be < {k} (wheels of robot {f.robot}), got {f.wheel}"
-                )
+                problems.append(f"brakes.faults[{i}].wheel: must be < {k} (wheels of robot {f.robot}), got {f.wheel}")
             tmax = self.robots[f.robot].layout.max_brake_torque
             if f.value > tmax:
                 problems.append(
@@ -538,9 +534,7 @@ def _problems_from_validation_error(exc: ValidationError) -> list[str]:
             problems.extend(msg.removeprefix(_CROSS_MARK).split("\n"))
             continue
         # A tuple whose item failed also reports "too short" (the item was dropped): once is enough.
-        if err["type"] in ("too_short", "too_long") and any(
-            len(o) > len(loc) and o[: len(loc)] == loc for o in locs
-        ):
+        if err["type"] in ("too_short", "too_long") and any(len(o) > len(loc) and o[: len(loc)] == loc for o in locs):
             continue
         problems.append(f"{_key_path(loc)}: {msg}")
     return problems
@@ -744,8 +738,7 @@ def build_plant_params(scenario: Scenario) -> PlantParams:
         odometry_radius_error=s.sensors.odometry_radius_error,
     )
     failures = tuple(
-        BrakeFailure(robot=f.robot, wheel=f.wheel, mode=f.mode, value=f.value, start_time=f.at)
-        for f in s.brakes.faults
+        BrakeFailure(robot=f.robot, wheel=f.wheel, mode=f.mode, value=f.value, start_time=f.at) for f in s.brakes.faults
     )
     return PlantParams(
         object=obj,
