@@ -115,6 +115,18 @@ def test_steering_pull_sign_and_magnitude() -> None:
     assert np.linalg.norm(f) == pytest.approx(50.0, abs=1e-12)
 
 
+def test_path_reference_is_the_representative_point_not_the_handle() -> None:
+    path = paper_path()
+    s = 1.5 + 1.5 * math.pi / 4  # middle of the arc, tangent at 45°
+    pose = np.array([*path.point(s), math.pi / 4])  # on the path, heading along it
+    h = SteeringHuman(0.5, 80.0, 50.0, path=path, steer_gain=100.0, handle=(-0.6, 0.0))
+    f = h.force(0.0, pose, [0.5 * math.sqrt(0.5), 0.5 * math.sqrt(0.5), 0.0])
+    # at the preferred speed and on the path: no push and no pull, although the rear handle
+    # itself is off the path
+    np.testing.assert_allclose(f, [0.0, 0.0], atol=1e-12)
+    assert np.linalg.norm(path.point(path.nearest(h.handle_position(pose))) - h.handle_position(pose)) > 0.1
+
+
 def test_steering_with_lookahead_corrects_a_heading_error() -> None:
     line = Line((0.0, 0.0), (10.0, 0.0))
     h = SteeringHuman(0.5, 80.0, 50.0, path=line, steer_gain=100.0, steer_share=0.4, lookahead=1.0)

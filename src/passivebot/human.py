@@ -263,9 +263,11 @@ class Pusher(HumanModel):
     """A human who pushes the object at a preferred walking speed.
 
     The push direction ``e`` is the object's heading turned by ``heading_offset``
-    (``direction="heading"``), or the tangent of ``path`` at the point nearest to the handle,
-    turned by ``heading_offset`` (``direction="path"``; the nearest point is tracked with a
-    hint, so loops do not jump). A speed regulator sets the push magnitude
+    (``direction="heading"``), or the tangent of ``path`` at the point nearest to the object's
+    representative point, turned by ``heading_offset`` (``direction="path"``). The path is
+    that point's desired path, so it, not the handle, is projected (a handle at the rear
+    would lag behind on every curve); the nearest point is tracked with a hint, so loops do
+    not jump. A speed regulator sets the push magnitude
 
     ``F = clip(gain (v* - v_h · e) + f_ff, 0, max_force)``
 
@@ -273,7 +275,7 @@ class Pusher(HumanModel):
     The lower clip is the model's assumption that a human only pushes and never pulls back
     (a pusher who is too fast simply lets go). Optional :class:`ForceNoise` is added in the
     world frame; the noisy push then keeps no backward component along ``e`` (still never
-    pulling) and is scaled down to ``max_force`` if larger.
+    pulling) and is scaled down to ``max_force`` if larger. The force acts at the handle.
 
     Parameters
     ----------
@@ -356,7 +358,7 @@ class Pusher(HumanModel):
         if self.path is None:
             a = pose[2] + self.heading_offset
             return np.array([math.cos(a), math.sin(a)]), None
-        self._s_hint, t, lateral_error = _foot(self.path, self.handle_position(pose), self._s_hint)
+        self._s_hint, t, lateral_error = _foot(self.path, pose[:2], self._s_hint)
         if self.direction == "path":
             c, s = math.cos(self.heading_offset), math.sin(self.heading_offset)
             return np.array([c * t[0] - s * t[1], s * t[0] + c * t[1]]), (t, lateral_error)
@@ -391,14 +393,14 @@ class SteeringHuman(Pusher):
     """A pusher who also steers the object back to a path.
 
     As :class:`Pusher` (pushing along the path tangent by default), plus a lateral pull along
-    the path's left normal ``n`` at the point nearest to the handle,
+    the path's left normal ``n`` at the point nearest to the representative point,
 
     ``F_lat = -steer_gain · e_lat · n``, with ``|F_lat| <= steer_share · max_force``,
 
-    where ``e_lat`` is the signed lateral error (positive left of the path) of the handle, or
-    with ``lookahead > 0`` of the point ``lookahead`` metres ahead of the handle along the
-    object's heading (turned by ``heading_offset``): a human looks ahead, which also corrects
-    a heading error before the handle has drifted. A point left of the path is pulled to the
+    where ``e_lat`` is the signed lateral error (positive left of the path) of the
+    representative point, or with ``lookahead > 0`` of the point ``lookahead`` metres ahead of
+    it along the object's heading (turned by ``heading_offset``): a human looks ahead, which
+    also corrects a heading error before the object has drifted. A point left of the path is pulled to the
     right. The limit applies to the total: the pull is served first, the push gets at most
     ``sqrt(max_force² - |F_lat|²)``; with noise, the noisy sum is scaled down to ``max_force``.
 
@@ -413,8 +415,8 @@ class SteeringHuman(Pusher):
     steer_share : float
         Fraction of ``max_force`` the pull may take, in ``[0, 1]``.
     lookahead : float
-        Distance ahead of the handle, along the object heading, at which the lateral error is
-        measured, m, >= 0 (0: at the handle).
+        Distance ahead of the representative point, along the object heading, at which the
+        lateral error is measured, m, >= 0 (0: at the representative point).
     direction, heading_offset, feedforward, noise, speed_variation, handle :
         As for :class:`Pusher` (``direction`` defaults to ``"path"``).
     """
@@ -469,7 +471,7 @@ class SteeringHuman(Pusher):
         if self.lookahead > 0.0:
             a = pose[2] + self.heading_offset
             forward = np.array([math.cos(a), math.sin(a)])
-            ahead = self.handle_position(pose) + self.lookahead * forward
+            ahead = pose[:2] + self.lookahead * forward
             self._s_hint_ahead, _, error = _foot(self.path, ahead, self._s_hint_ahead)
         limit = self.steer_share * self.max_force
         return min(max(-self.steer_gain * error, -limit), limit) * normal
