@@ -195,7 +195,8 @@ def test_internal_error_is_one_line_and_exit_1(monkeypatch: pytest.MonkeyPatch) 
 
 
 def test_parse_controllers_defaults_to_all_and_drops_duplicates() -> None:
-    assert parse_controllers(None) == sorted(CONTROLLERS)
+    assert parse_controllers(None) == list(CONTROLLERS)
+    assert parse_controllers(None)[:3] == ["free", "nondistributed", "distributed"]
     assert parse_controllers(" distributed , free,distributed,") == ["distributed", "free"]
     with pytest.raises(CliError) as info:
         parse_controllers("x")

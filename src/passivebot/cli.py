@@ -162,13 +162,14 @@ def _root(
 
 
 def _controller_names() -> list[str]:
+    """Registered controllers in registry order (free, nondistributed, distributed, ...)."""
     from passivebot.control import CONTROLLERS
 
-    return sorted(CONTROLLERS)
+    return list(CONTROLLERS)
 
 
 def parse_controllers(text: str | None) -> list[str]:
-    """Controller names from ``"a,b,c"`` (None or empty: every registered controller).
+    """Controller names from ``"a,b,c"`` (None or empty: every registered one, registry order).
 
     Duplicates are dropped, order kept.
 
@@ -183,7 +184,7 @@ def parse_controllers(text: str | None) -> list[str]:
     names = list(dict.fromkeys(part.strip() for part in text.split(",") if part.strip()))
     unknown = [n for n in names if n not in valid]
     if unknown:
-        raise CliError([f"unknown controller {n!r}; valid: {', '.join(valid)}" for n in unknown])
+        raise CliError([f"unknown controller {n!r}; valid: {', '.join(sorted(valid))}" for n in unknown])
     return names
 
 

@@ -95,9 +95,10 @@ def _rectangle(pose: FloatArray, length: float, width: float) -> FloatArray:
 
 
 def _robot_radius(robots: Sequence[OmniRobot] | None) -> float:
+    # Drawn through the wheel centres: robots carried close together then do not overlap.
     if not robots:
-        return 0.25
-    return max(max(r.distances) + max(r.radii) for r in robots)
+        return 0.2
+    return max(max(r.distances) for r in robots)
 
 
 def render_frames(
