@@ -62,7 +62,18 @@ def edited(path: str, value: Any) -> dict[str, Any]:
     ("key", "value", "message"),
     [
         ("robots[1].mass", -3, "robots[1].mass: must be > 0, got -3"),
-        ("robots[0].mas", 1, "robots[0].mas: unknown key"),
+        (
+            "robots[0].mas",
+            1,
+            "robots[0].mas: unknown key (valid keys: layout, mass, yaw_inertia, attachment, initial_yaw_deg,"
+            " wheel_inertia, rolling_resistance, joint_friction)",
+        ),
+        ("path.lenght", 1, "path.lenght: unknown key (valid keys: orientation_offset_deg, kind, length, heading_deg)"),
+        (
+            "brakes.faults",
+            [{"robot": 0, "wheel": 0, "mode": "stuck_zero", "when": 1}],
+            "brakes.faults[0].when: unknown key (valid keys: robot, wheel, mode, value, at)",
+        ),
         ("robots[0].mass", "heavy", "robots[0].mass: must be a number, got 'heavy'"),
         ("robots[0].mass", "12", "robots[0].mass: must be a number, got '12'"),
         ("robots[0].mass", True, "robots[0].mass: must be a number, got true"),
@@ -301,7 +312,8 @@ def test_overrides_are_revalidated() -> None:
     assert info.value.problems == [
         "robots[0].mass: must be > 0, got -1",
         "robots[1].mass: must be > 0, got -1",
-        "human.sped: unknown key",
+        "human.sped: unknown key (valid keys: handle, model, speed, gain, max_force, direction,"
+        " heading_offset_deg, feedforward, noise, speed_variation)",
     ]
 
 

@@ -39,10 +39,11 @@ from __future__ import annotations
 import json
 import math
 import re
+import types
 from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path as FsPath
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Union, get_args, get_origin
 
 import numpy as np
 import yaml
@@ -477,6 +478,59 @@ def _clean_loc(loc: tuple[int | str, ...]) -> tuple[int | str, ...]:
     return loc
 
 
+def _model_class(tp: Any, part: int | str | None = None) -> Any:
+    """The pydantic model class inside a field type (through Annotated, Optional, tuples and
+    discriminated unions, whose member is picked by the tag ``part``)."""
+    while True:
+        origin = get_origin(tp)
+        if origin is Annotated:
+            tp = get_args(tp)[0]
+        elif origin is tuple:
+            tp = get_args(tp)[0]
+        elif origin in (Union, types.UnionType):
+            members = [a for a in get_args(tp) if a is not type(None)]
+            if len(members) == 1:
+                tp = members[0]
+                continue
+            for m in members:
+                field = getattr(m, "model_fields", {}).get("model") or getattr(m, "model_fields", {}).get("kind")
+                if field is not None and part in get_args(field.annotation):
+                    return m
+            return None
+        else:
+            return tp if isinstance(tp, type) and issubclass(tp, BaseModel) else None
+
+
+def _valid_keys(loc: tuple[int | str, ...]) -> list[str]:
+    """Keys allowed in the mapping at raw pydantic ``loc`` (empty if it cannot be told)."""
+    cls: Any = Scenario
+    pending: Any = None  # a field type waiting for a tag or an index
+    for part in loc:
+        if pending is not None:
+            cls = _model_class(pending, part)
+            pending = None
+            if cls is not None:
+                # The tag itself (a discriminated union) names no key: stay at the member.
+                if isinstance(part, str) and part not in cls.model_fields:
+                    continue
+        if cls is None:
+            return []
+        if isinstance(part, int):
+            continue
+        if part not in cls.model_fields:
+            return []
+        tp = cls.model_fields[part].annotation
+        inner = _model_class(tp)
+        if inner is None:
+            pending = tp
+            cls = None
+        else:
+            cls = inner
+    if pending is not None:
+        return []
+    return list(cls.model_fields) if cls is not None else []
+
+
 def _message(err: Mapping[str, Any]) -> tuple[tuple[int | str, ...], str]:
     """(cleaned loc, message) for one pydantic error."""
     loc = _clean_loc(tuple(err["loc"]))
@@ -484,7 +538,8 @@ def _message(err: Mapping[str, Any]) -> tuple[tuple[int | str, ...], str]:
     ctx = err.get("ctx", {}) or {}
     got = _fmt(err.get("input"))
     if kind == "extra_forbidden":
-        return loc, "unknown key"
+        valid = _valid_keys(tuple(err["loc"])[:-1])
+        return loc, "unknown key" + (f" (valid keys: {', '.join(valid)})" if valid else "")
     if kind == "missing":
         return loc, "required key is missing"
     if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
