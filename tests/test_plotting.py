@@ -378,3 +378,14 @@ def test_importing_plotting_does_not_import_matplotlib() -> None:
     code = "import sys, passivebot.plotting; print('matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_blitted_frames_match_full_redraws(res: Any) -> None:
+    fast = list(anim.render_frames(res, 4))
+    full = list(anim.render_frames(res, 4, blit=False))
+    assert len(fast) == len(full) == 4
+    for a, b in zip(fast, full, strict=True):
+        assert a.shape == b.shape == (576, 768, 3)
+        # Only draw order differs (moving artists go over the grid): under 1 % of the pixels.
+        assert np.mean(np.any(a != b, axis=-1)) < 0.01
+    assert np.mean(np.any(fast[0] != fast[-1], axis=-1)) > 0.001  # and the frames do change

@@ -107,6 +107,7 @@ def render_frames(
     *,
     robots: Sequence[OmniRobot] | None = None,
     force_scale: float | None = None,
+    blit: bool = True,
 ) -> Iterator[NDArray[np.uint8]]:
     """Yield the animation frames as RGB images, shape (576, 768, 3), uint8.
 
@@ -119,6 +120,8 @@ def render_frames(
         Robot layouts, for the drawn robot size; default :func:`robots_of` if it finds them.
     force_scale : float, optional
         Arrow length per newton, m/N; default so that the largest force drawn is 0.6 m.
+    blit : bool
+        Redraw only the moving artists (fast); False redraws the whole figure every frame.
     """
     from matplotlib.patches import Circle, Polygon
 
@@ -183,7 +186,15 @@ def render_frames(
     ax.legend(loc="upper left", fontsize="small")
     clock = ax.text(0.98, 0.02, "", transform=ax.transAxes, ha="right", va="bottom", fontsize="medium")
     ax.set_title(f"{result.controller}")
-    fig.canvas.draw()  # fix the layout once; later frames only move artists
+    moving: list[Any] = [body, trace, *circles, *ticks, q_h, q_v, q_w, clock]
+    canvas: Any = fig.canvas
+    if blit:
+        # Blitting: draw the still parts once, then per frame restore them and draw only what
+        # moves (several times faster than a full redraw).
+        for a in moving:
+            a.set_animated(True)
+    canvas.draw()  # fixes the layout once
+    background = canvas.copy_from_bbox(fig.bbox) if blit else None
 
     for frame_no, i in enumerate(idx):
         body.set_xy(_rectangle(obj[i], length, width))
@@ -199,9 +210,14 @@ def render_frames(
             q.set_UVC(f[i, :, 0], f[i, :, 1])
         # The clock also keeps consecutive frames distinct, so GIF encoders do not merge them.
         clock.set_text(f"t = {t[i]:6.2f} s   frame {frame_no + 1}/{len(idx)}")
-        fig.canvas.draw()
-        rgba = np.asarray(fig.canvas.buffer_rgba())  # type: ignore[attr-defined]
-        yield np.ascontiguousarray(rgba[..., :3])
+        if blit:
+            canvas.restore_region(background)
+            for a in moving:
+                ax.draw_artist(a)
+        else:
+            canvas.draw()
+        rgba = np.asarray(canvas.buffer_rgba())
+        yield np.array(rgba[..., :3])
 
 
 def animate(
