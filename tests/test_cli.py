@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import imageio.v3 as iio
+import numpy as np
 import pytest
 import yaml
 from typer.testing import CliRunner
@@ -297,3 +298,55 @@ def test_importing_the_cli_is_light() -> None:
     code = "import sys, passivebot.cli; print(sorted(m for m in ('matplotlib', 'passivebot.sim') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_parallel_runs_equal_sequential_runs(short_yaml: Path) -> None:
+    from passivebot.cli import run_batch
+
+    scen = load_scenario(short_yaml).with_overrides({"duration": 0.2})
+    runs = [(scen, "distributed"), (scen, "nondistributed")]
+    seq = run_batch(runs, jobs=1, show_progress=False)
+    par = run_batch(runs, jobs=2, show_progress=False)
+    for a, b in zip(seq, par, strict=True):
+        assert a.controller == b.controller
+        for name, arr in a.arrays().items():
+            np.testing.assert_array_equal(arr, b.arrays()[name], err_msg=name)
+    assert [r.controller for r in par] == ["distributed", "nondistributed"]
+
+
+def test_demo_writes_both_arrangements_the_atlas_and_the_animation(tmp_path: Path) -> None:
+    from passivebot.demo import SCENARIOS, main
+
+    out = tmp_path / "results"
+    assert (
+        main(
+            [
+                "--out",
+                str(out),
+                "--duration",
+                "0.2",
+                "--controllers",
+                "nondistributed,distributed",
+                "--jobs",
+                "1",
+                "--frames",
+                "3",
+            ]
+        )
+        == 0
+    )
+    text = (out / "metrics.md").read_text()
+    assert [ln for ln in text.splitlines() if ln.startswith("## ")] == [f"## {s}" for s in SCENARIOS]
+    assert text.count("| metric | nondistributed | distributed |") == 2
+    for s in SCENARIOS:
+        assert set(json.loads((out / s / "metrics.json").read_text())) == {"nondistributed", "distributed"}
+        assert (out / s / "fig12_orientation_error.png").exists()
+        assert load_result(out / s / "distributed").controller == "distributed"
+    assert (out / "polygon_atlas.png").exists() and (out / "polygon_atlas.svg").exists()
+    video = (
+        out / "paper" / "animation.mp4"
+        if (out / "paper" / "animation.mp4").exists()
+        else out / "paper" / "animation.gif"
+    )
+    assert iio.imread(video, index=None).shape[0] == 3
+    assert main(["--out", str(out), "--controllers", "bogus"]) == 2

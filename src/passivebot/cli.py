@@ -44,6 +44,7 @@ __all__ = [
     "metrics_table",
     "parse_controllers",
     "parse_formats",
+    "run_batch",
     "run_controllers",
     "stdout_console",
     "write_outputs",
@@ -244,18 +245,17 @@ def _simulate_one(scenario: Scenario, controller: str) -> Result:
     return simulate(scenario, controller)
 
 
-def run_controllers(
-    scenario: Scenario, controllers: Sequence[str], *, jobs: int = 1, show_progress: bool = True
-) -> dict[str, Result]:
-    """Simulate ``scenario`` once per controller; results in the order of ``controllers``.
+def run_batch(runs: Sequence[tuple[Scenario, str]], *, jobs: int = 1, show_progress: bool = True) -> list[Result]:
+    """Simulate each ``(scenario, controller)`` pair; results in the order of ``runs``.
 
     Parameters
     ----------
-    scenario : Scenario
-    controllers : sequence of str
-        Registered controller names.
+    runs : sequence of (Scenario, str)
+        Scenarios and registered controller names.
     jobs : int
-        Worker processes; 1 runs in this process (with a fine-grained progress bar).
+        Worker processes; 1 runs in this process (with a fine-grained progress bar), more run
+        the pairs in parallel (the bar then advances per finished run). Every run is seeded by
+        its scenario, so the results do not depend on ``jobs``.
     show_progress : bool
         Draw a progress bar on stderr (when it is a terminal).
     """
@@ -263,22 +263,30 @@ def run_controllers(
 
     if jobs < 1:
         raise CliError(f"--jobs: must be >= 1, got {jobs}")
-    results: dict[str, Result] = {}
+    results: dict[int, Result] = {}
     with _progress(show_progress) as bar:
-        tasks = {c: bar.add_task(f"{scenario.name}: {c}", total=1.0) for c in controllers}
-        if jobs == 1 or len(controllers) == 1:
-            for c in controllers:
-                results[c] = simulate(scenario, c, progress=functools.partial(_advance, bar, tasks[c]))
+        tasks = [bar.add_task(f"{scen.name}: {c}", total=1.0) for scen, c in runs]
+        if jobs == 1 or len(runs) == 1:
+            for i, (scen, c) in enumerate(runs):
+                results[i] = simulate(scen, c, progress=functools.partial(_advance, bar, tasks[i]))
         else:
             # forkserver, not fork: the progress bar's refresh thread must not be forked.
             ctx = multiprocessing.get_context("forkserver")
-            with ProcessPoolExecutor(max_workers=min(jobs, len(controllers)), mp_context=ctx) as pool:
-                futures = {pool.submit(_simulate_one, scenario, c): c for c in controllers}
+            with ProcessPoolExecutor(max_workers=min(jobs, len(runs)), mp_context=ctx) as pool:
+                futures = {pool.submit(_simulate_one, scen, c): i for i, (scen, c) in enumerate(runs)}
                 for fut in as_completed(futures):
-                    c = futures[fut]
-                    results[c] = fut.result()
-                    bar.update(tasks[c], completed=1.0)
-    return {c: results[c] for c in controllers}
+                    i = futures[fut]
+                    results[i] = fut.result()
+                    bar.update(tasks[i], completed=1.0)
+    return [results[i] for i in range(len(runs))]
+
+
+def run_controllers(
+    scenario: Scenario, controllers: Sequence[str], *, jobs: int = 1, show_progress: bool = True
+) -> dict[str, Result]:
+    """Simulate ``scenario`` once per controller: ``{controller: result}`` (see :func:`run_batch`)."""
+    done = run_batch([(scenario, c) for c in controllers], jobs=jobs, show_progress=show_progress)
+    return dict(zip(controllers, done, strict=True))
 
 
 def _json_safe(value: Any) -> Any:

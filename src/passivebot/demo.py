@@ -44,41 +44,50 @@ def run_demo(
     duration: float | None = None,
     controllers: str | None = None,
 ) -> Path:
-    """Run the demo into ``out``; return the path of the combined ``metrics.md``."""
+    """Run the demo into ``out``; return the path of the combined ``metrics.md``.
+
+    All simulations (every controller on both arrangements) go to one pool of ``jobs``
+    processes, so the cores stay busy until the last run; the figures follow.
+    """
     from passivebot.cli import (
         load_with_overrides,
         metrics_markdown,
         metrics_table,
         parse_controllers,
-        run_controllers,
+        run_batch,
         stdout_console,
         write_outputs,
     )
     from passivebot.plotting import animate, polygon_atlas, robots_of
 
     names = parse_controllers(controllers)
+    scenarios = {s: load_with_overrides(s, duration) for s in SCENARIOS}
+    # The cheap controller ("free", no brakes) last, so the long runs start first.
+    order = sorted(names, key=lambda c: c == "free")
+    runs = [(scenarios[s], c) for s in SCENARIOS for c in order]
+    t0 = time.perf_counter()
+    done = run_batch(runs, jobs=jobs)
+    sys.stderr.write(f"{len(runs)} simulations in {time.perf_counter() - t0:.1f} s ({jobs} processes)\n")
+    finished = dict(zip(((s, c) for s in SCENARIOS for c in order), done, strict=True))
+    by_scenario = {s: {c: finished[s, c] for c in names} for s in SCENARIOS}
+
     console = stdout_console()
     sections = ["# passivebot demo: controllers compared on the paper's experiment\n"]
-    paper_results = None
-    for scen_name in SCENARIOS:
+    for scen_name, results in by_scenario.items():
         t0 = time.perf_counter()
-        scenario = load_with_overrides(scen_name, duration)
-        results = run_controllers(scenario, names, jobs=jobs)
         write_outputs(results, out / scen_name, single=False)
+        sys.stderr.write(f"wrote {out / scen_name} in {time.perf_counter() - t0:.1f} s\n")
         metrics = {c: r.metrics for c, r in results.items()}
-        console.print(metrics_table(metrics, title=f"{scen_name}: {scenario.description}"))
-        sys.stderr.write(f"{scen_name}: {len(results)} runs in {time.perf_counter() - t0:.1f} s -> {out / scen_name}\n")
-        sections.append(f"## {scen_name}\n\n{scenario.description}\n\n{metrics_markdown(metrics)}")
-        if scen_name == "paper":
-            paper_results = results
+        description = scenarios[scen_name].description
+        console.print(metrics_table(metrics, title=f"{scen_name}: {description}"))
+        sections.append(f"## {scen_name}\n\n{description}\n\n{metrics_markdown(metrics)}")
 
-    assert paper_results is not None
-    first = next(iter(paper_results.values()))
-    atlas = polygon_atlas(robots_of(first)[0], out / "polygon_atlas")
+    paper = by_scenario["paper"]
+    atlas = polygon_atlas(robots_of(next(iter(paper.values())))[0], out / "polygon_atlas")
     sys.stderr.write(f"wrote {', '.join(str(p) for p in atlas)}\n")
-    shown = "distributed" if "distributed" in paper_results else next(iter(paper_results))
+    shown = "distributed" if "distributed" in paper else next(iter(paper))
     t0 = time.perf_counter()
-    video = animate(paper_results[shown], out / "paper" / "animation.mp4", frames=frames, fps=fps)
+    video = animate(paper[shown], out / "paper" / "animation.mp4", frames=frames, fps=fps)
     sys.stderr.write(f"wrote {video} ({frames} frames in {time.perf_counter() - t0:.1f} s)\n")
 
     combined = out / "metrics.md"
