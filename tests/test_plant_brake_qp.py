@@ -59,7 +59,7 @@ def _brute_force(A: np.ndarray, W: np.ndarray, v_free: np.ndarray, bounds: np.nd
 @pytest.mark.parametrize(("n", "seed"), [(1, 0), (1, 1), (2, 2), (2, 3), (2, 4), (4, 5), (4, 6), (8, 7)])
 def test_kkt_conditions_hold(n: int, seed: int) -> None:
     A, W, v_free, bounds = _problem(n, seed)
-    sol = solve_brake_impulses(A, np.linalg.inv(A), W, v_free, bounds)
+    sol = solve_brake_impulses(A, W, v_free, bounds)
     lam, ws = sol.impulses, sol.wheel_speeds
     np.testing.assert_allclose(ws, W @ sol.velocity)
     # Box: exact.
@@ -81,7 +81,7 @@ def test_kkt_conditions_hold(n: int, seed: int) -> None:
 @pytest.mark.parametrize(("n", "seed"), [(1, 10), (1, 11), (2, 12), (2, 13), (2, 14)])
 def test_velocity_is_the_exact_minimiser_found_by_brute_force(n: int, seed: int) -> None:
     A, W, v_free, bounds = _problem(n, seed)
-    sol = solve_brake_impulses(A, np.linalg.inv(A), W, v_free, bounds)
+    sol = solve_brake_impulses(A, W, v_free, bounds)
     ref = _brute_force(A, W, v_free, bounds)
     f_sol = _objective(A, W, v_free, bounds, sol.velocity)
     f_ref = _objective(A, W, v_free, bounds, ref)
@@ -97,10 +97,9 @@ def test_singular_hessian_still_gives_a_unique_velocity() -> None:
     bounds = np.full(W.shape[0], 1e-3 * 5.6)
     H = W @ np.linalg.inv(A) @ W.T
     assert np.linalg.matrix_rank(H) == A.shape[0] < W.shape[0]
-    Ainv = np.linalg.inv(A)
-    sol = solve_brake_impulses(A, Ainv, W, v_free, bounds)
+    sol = solve_brake_impulses(A, W, v_free, bounds)
     perm = np.random.default_rng(0).permutation(W.shape[0])
-    sol_p = solve_brake_impulses(A, Ainv, W[perm], v_free, bounds[perm])
+    sol_p = solve_brake_impulses(A, W[perm], v_free, bounds[perm])
     np.testing.assert_allclose(sol_p.velocity, sol.velocity, atol=1e-12)
     np.testing.assert_allclose(W.T @ sol.impulses, W[perm].T @ sol_p.impulses, atol=1e-9)
 
@@ -108,14 +107,14 @@ def test_singular_hessian_still_gives_a_unique_velocity() -> None:
 def test_strong_brakes_stop_everything_exactly() -> None:
     A, W, v_free, _ = _problem(2, 21)
     bounds = np.full(W.shape[0], 1e3)
-    sol = solve_brake_impulses(A, np.linalg.inv(A), W, v_free, bounds)
+    sol = solve_brake_impulses(A, W, v_free, bounds)
     np.testing.assert_array_equal(sol.velocity, 0.0)
     assert sol.sticking.all()
 
 
 def test_released_brakes_leave_the_free_velocity() -> None:
     A, W, v_free, _ = _problem(2, 22)
-    sol = solve_brake_impulses(A, np.linalg.inv(A), W, v_free, np.zeros(W.shape[0]))
+    sol = solve_brake_impulses(A, W, v_free, np.zeros(W.shape[0]))
     np.testing.assert_array_equal(sol.velocity, v_free)
     np.testing.assert_array_equal(sol.impulses, 0.0)
 
@@ -123,7 +122,7 @@ def test_released_brakes_leave_the_free_velocity() -> None:
 @pytest.mark.parametrize("seed", range(6))
 def test_brake_step_never_adds_energy(seed: int) -> None:
     A, W, v_free, bounds = _problem(2 + seed % 3, 30 + seed)
-    sol = solve_brake_impulses(A, np.linalg.inv(A), W, v_free, bounds)
+    sol = solve_brake_impulses(A, W, v_free, bounds)
     e_free = 0.5 * v_free @ A @ v_free
     e_post = 0.5 * sol.velocity @ A @ sol.velocity
     assert e_post <= e_free * (1 + 1e-12)

@@ -20,9 +20,15 @@ tolerance); this only fixes the partition into stuck wheels and slipping wheels 
 signs, and picks the minimum-norm ``lambda`` among the optimal ones; then (2) recompute ``v+``
 exactly for that partition: slipping wheels contribute their fixed impulses ``-b_i sgn``, and
 ``v+`` is the ``A``-orthogonal projection of the result onto ``{v : W_S v = 0}`` (S the stuck
-wheels), through a null-space basis of ``W_S`` from its SVD, whose rank cut is 1e-10 of the
-largest singular value (rounding level).
-So stuck wheels have ``W_S v+ = 0`` to rounding, not a creep of order ``delta``.
+wheels): ``v+ = v_s - A^-1 W_S^T y`` with ``H_SS y = W_S v_s`` solved on a maximal independent
+subset of the stuck rows, found by a pivoted Cholesky factorisation of ``H_SS`` whose rank cut
+is 1e-12 of its largest pivot (rounding level); velocity components below 1e-14 of the
+largest are cancellation noise and set to 0.
+So stuck wheels have ``W_S v+ = 0`` to rounding, not a creep of order ``delta``. The impulses
+reported are daqp's, inside the box exactly, with slipping ones set to exactly ``-b_i sgn``;
+``A (v+ - v_f) = W^T lambda`` then holds to about 1e-8 relative (the regularisation), which
+only affects the stuck wheels' reported torques, never the motion or the energy bookkeeping
+(stuck wheels do no work).
 """
 
 from __future__ import annotations
@@ -32,16 +38,20 @@ from dataclasses import dataclass
 import daqp
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import lapack
 
-__all__ = ["REGULARISATION", "BrakeImpulses", "solve_brake_impulses"]
+__all__ = ["REGULARISATION", "BrakeImpulses", "solve_brake_impulses", "spd_solve"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 #: Relative Tikhonov weight ``delta / max diag(H)`` used only to identify the active set.
 REGULARISATION = 1e-9
-# Singular values below this fraction of the largest are rounding (rank cut of the projection).
-_RANK_CUT = 1e-10
+# Pivots of H_SS below this fraction of its largest diagonal are rounding: rank cut of the
+# projection (H_SS ~ squared singular values, so 1e-12 is a singular-value ratio of 1e-6).
+_RANK_CUT = 1e-12
+# Relative size below which a projected velocity component is rounding noise.
+_NOISE = 1e-14
 
 
 @dataclass(frozen=True)
@@ -67,7 +77,12 @@ class BrakeImpulses:
 
 
 def solve_brake_impulses(
-    A: FloatArray, A_inv: FloatArray, W: FloatArray, v_free: FloatArray, bounds: FloatArray
+    A: FloatArray,
+    W: FloatArray,
+    v_free: FloatArray,
+    bounds: FloatArray,
+    *,
+    A_inv_Wt: FloatArray | None = None,
 ) -> BrakeImpulses:
     """Maximum-dissipation brake impulses for one step (eq. 1 at the velocity level).
 
@@ -75,14 +90,14 @@ def solve_brake_impulses(
     ----------
     A : ndarray, shape (N, N)
         Step metric, symmetric positive definite.
-    A_inv : ndarray, shape (N, N)
-        Its inverse (N is small: an explicit inverse is the cheapest way to form ``H``).
     W : ndarray, shape (m, N)
         Wheel-speed map.
     v_free : ndarray, shape (N,)
         Free velocity ``v_f``.
     bounds : ndarray, shape (m,)
         Impulse bounds ``b_i = h c_i >= 0``, N m s.
+    A_inv_Wt : ndarray, shape (N, m), optional
+        ``A^-1 W^T`` if the caller has it already (the stepper gets it with ``v_f``).
 
     Returns
     -------
@@ -97,47 +112,64 @@ def solve_brake_impulses(
     positive = bounds > 0.0
     if not positive.any():
         return BrakeImpulses(v_free.copy(), np.zeros(m), W @ v_free, np.zeros(m, dtype=bool))
+    X = spd_solve(A, W.T) if A_inv_Wt is None else A_inv_Wt  # A^-1 W^T, (N, m)
     every = bool(positive.all())
     # Released brakes (b_i = 0) carry no impulse: leave them out of the QP.
     on = None if every else np.flatnonzero(positive)
-    Wa = W if on is None else W[on]
-    b = bounds if on is None else bounds[on]
-    X = A_inv @ Wa.T  # A^-1 W_a^T, (N, m_a)
-    H = Wa @ X
+    Wa, Xa, b = (W, X, bounds) if on is None else (W[on], X[:, on], bounds[on])
+    H = Wa @ Xa
     H = 0.5 * (H + H.T)
-    H.flat[:: H.shape[0] + 1] += REGULARISATION * H.diagonal().max()
-    x, _, exitflag, info = daqp.solve(H, Wa @ v_free, np.zeros((0, b.size)), b.copy(), -b)
+    delta = REGULARISATION * H.diagonal().max()
+    Hr = H.copy()
+    Hr.flat[:: H.shape[0] + 1] += delta
+    x, _, exitflag, info = daqp.solve(Hr, Wa @ v_free, np.zeros((0, b.size)), b.copy(), -b)
     if exitflag != 1:
         raise RuntimeError(f"brake QP: daqp exit flag {exitflag} (expected 1, optimal)")
     mult = info["lam"]
-    at_bound = mult != 0.0
+    stick = mult == 0.0
     # Slipping wheels carry exactly -b sgn(phi_dot); the sign is that of the box multiplier.
-    la = np.where(at_bound, np.sign(mult) * b, np.clip(x, -b, b))
-    stick = ~at_bound
-    v = v_free + X @ np.where(at_bound, la, 0.0)
+    slip_impulse = np.sign(mult) * b
+    v = v_free + Xa @ slip_impulse
     if stick.any():
-        v = _project_stuck(A, Wa[stick], v)
+        la = np.where(stick, np.minimum(np.maximum(x, -b), b), slip_impulse)
+        v = _project_stuck(H[stick][:, stick], Wa[stick], Xa[:, stick], v)
+    else:
+        la = slip_impulse
     if on is None:
         return BrakeImpulses(v, la, W @ v, stick)
     lam = np.zeros(m)
     lam[on] = la
     sticking = np.zeros(m, dtype=bool)
     sticking[on[stick]] = True
-    ws = W @ v
-    return BrakeImpulses(v, lam, ws, sticking)
+    return BrakeImpulses(v, lam, W @ v, sticking)
 
 
-def _project_stuck(A: FloatArray, Ws: FloatArray, v: FloatArray) -> FloatArray:
-    """``A``-orthogonal projection of ``v`` onto ``{u : Ws u = 0}``, exact for rank-deficient ``Ws``.
+def spd_solve(A: FloatArray, B: FloatArray) -> FloatArray:
+    """``A^-1 B`` for symmetric positive definite ``A`` (N, N) by LAPACK ``dposv`` (Cholesky)."""
+    _, x, info = lapack.dposv(A, B, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"step metric is not positive definite (dposv info {info})")
+    return np.asarray(x)
 
-    With an orthonormal basis ``Z`` (N, d) of the null space of ``Ws`` (from its SVD), the
-    projection is ``Z (Z^T A Z)^-1 Z^T A v``; it is exactly 0 when the stuck wheels lock every
-    degree of freedom (d = 0).
+
+def _project_stuck(Hs: FloatArray, Ws: FloatArray, Xs: FloatArray, v: FloatArray) -> FloatArray:
+    """``A``-orthogonal projection of ``v`` onto ``{u : Ws u = 0}``, exact for dependent rows.
+
+    ``v - Xs y`` with ``Hs y = Ws v`` (``Hs = Ws A^-1 Ws^T``, ``Xs = A^-1 Ws^T``). Dependent
+    stuck rows make ``Hs`` singular; a pivoted Cholesky factorisation (LAPACK ``dpstrf``) picks a
+    maximal independent subset of them (same null space), on which the system is regular. The
+    result is exactly 0 when the stuck wheels lock every degree of freedom; components below
+    1e-14 of ``max |v|`` are cancellation noise and set to 0.
     """
-    _, sv, Vt = np.linalg.svd(Ws, full_matrices=True)
-    rank = int(np.sum(sv > _RANK_CUT * sv[0])) if sv.size and sv[0] > 0 else 0
-    Z = Vt[rank:].T
-    if Z.shape[1] == 0:
+    c, piv, rank, _ = lapack.dpstrf(Hs, tol=_RANK_CUT * Hs.diagonal().max(), lower=1)
+    if rank == 0:
+        return v
+    if rank == v.size:
         return np.zeros_like(v)
-    AZ = A @ Z
-    return np.asarray(Z @ np.linalg.solve(Z.T @ AZ, AZ.T @ v))
+    p = piv[:rank] - 1  # LAPACK pivots are 1-based
+    y, _ = lapack.dpotrs(c[:rank, :rank], Ws[p] @ v, lower=1)
+    out = v - Xs[:, p] @ y
+    # What is left of a locked direction is cancellation noise (~1e-16 of v): drop it, so that
+    # a held plant is exactly at rest instead of decaying through denormal numbers.
+    out[np.abs(out) <= _NOISE * np.abs(v).max()] = 0.0
+    return np.asarray(out)

@@ -224,7 +224,7 @@ class PlantModel:
         ry = s * self.handles[:, 0] + c * self.handles[:, 1]
         Q = np.zeros(self.N)
         Q[:2] = f.sum(axis=0)
-        Q[2] = float(np.sum(rx * f[:, 1] - ry * f[:, 0]))
+        Q[2] = rx @ f[:, 1] - ry @ f[:, 0]
         return Q
 
     def damping_matrix(self, W: FloatArray) -> FloatArray:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from passivebot.plant.brake_qp import solve_brake_impulses
+from passivebot.plant.brake_qp import solve_brake_impulses, spd_solve
 from passivebot.plant.model import PlantModel
 from passivebot.plant.params import BrakeFailure
 
@@ -55,8 +55,10 @@ def brake_levels(
         Step start, step, lag time constant, s.
     failures : tuple of BrakeFailure
     """
-    alpha = 1.0 if time_constant == 0.0 else -math.expm1(-dt / time_constant)
-    levels = previous + alpha * (commands - previous)
+    if time_constant == 0.0:
+        levels = commands.copy()
+    else:
+        levels = previous + -math.expm1(-dt / time_constant) * (commands - previous)
     for f in failures:
         if t >= f.start_time:
             levels[f.robot, f.wheel] = 0.0 if f.mode == "stuck_zero" else f.value
@@ -123,23 +125,27 @@ def velocity_step(
     asm = model.assemble(q, v)
     M, W = asm.mass_matrix, asm.wheel_map
     A = M + dt * model.damping_matrix(W) if model.has_damping else M
-    A_inv = np.asarray(np.linalg.inv(A), dtype=np.float64)
     Qh = model.human_generalized_force(q, human_forces)
-    v_free = A_inv @ (M @ v + dt * (Qh - asm.velocity_terms))
-    sol = solve_brake_impulses(A, A_inv, W, v_free, dt * levels.reshape(-1))
+    # One Cholesky solve gives v_f and A^-1 W^T (the brake QP's Hessian factor) together.
+    rhs = np.empty((model.N, 1 + W.shape[0]), order="F")  # LAPACK order: no copy
+    rhs[:, 0] = M @ v + dt * (Qh - asm.velocity_terms)
+    rhs[:, 1:] = W.T
+    sol_f = spd_solve(A, rhs)
+    v_free = sol_f[:, 0]
+    sol = solve_brake_impulses(A, W, v_free, dt * levels.reshape(-1), A_inv_Wt=sol_f[:, 1:])
     vp = sol.velocity
     ws = sol.wheel_speeds
-    jr = model.joint_rates(vp)
+    jr = model.joint_rates(vp) if model.has_damping else vp
     return StepOutput(
         velocity=vp,
         free_velocity=v_free,
         impulses=sol.impulses,
         wheel_speeds=ws,
         sticking=sol.sticking,
-        metric_energy_free=float(0.5 * v_free @ A @ v_free),
-        metric_energy_post=float(0.5 * vp @ A @ vp),
+        metric_energy_free=float(0.5 * v_free @ (A @ v_free)),
+        metric_energy_post=float(0.5 * vp @ (A @ vp)),
         human_work=float(dt * Qh @ vp),
         brake_dissipation=float(-sol.impulses @ ws),
-        rolling_dissipation=float(dt * np.sum(model.rolling * ws**2)),
-        joint_dissipation=float(dt * np.sum(model.joint * jr**2)),
+        rolling_dissipation=float(dt * (model.rolling @ (ws * ws))) if model.has_damping else 0.0,
+        joint_dissipation=float(dt * (model.joint @ (jr * jr))) if model.has_damping else 0.0,
     )
