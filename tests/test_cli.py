@@ -318,23 +318,8 @@ def test_demo_writes_both_arrangements_the_atlas_and_the_animation(tmp_path: Pat
     from passivebot.demo import SCENARIOS, main
 
     out = tmp_path / "results"
-    assert (
-        main(
-            [
-                "--out",
-                str(out),
-                "--duration",
-                "0.2",
-                "--controllers",
-                "nondistributed,distributed",
-                "--jobs",
-                "1",
-                "--frames",
-                "3",
-            ]
-        )
-        == 0
-    )
+    argv = ["--out", str(out), "--duration", "0.2", "--controllers", "nondistributed,distributed"]
+    assert main([*argv, "--jobs", "1", "--frames", "3", "--formats", "png"]) == 0
     text = (out / "metrics.md").read_text()
     assert [ln for ln in text.splitlines() if ln.startswith("## ")] == [f"## {s}" for s in SCENARIOS]
     assert text.count("| metric | nondistributed | distributed |") == 2
@@ -342,7 +327,7 @@ def test_demo_writes_both_arrangements_the_atlas_and_the_animation(tmp_path: Pat
         assert set(json.loads((out / s / "metrics.json").read_text())) == {"nondistributed", "distributed"}
         assert (out / s / "fig12_orientation_error.png").exists()
         assert load_result(out / s / "distributed").controller == "distributed"
-    assert (out / "polygon_atlas.png").exists() and (out / "polygon_atlas.svg").exists()
+    assert (out / "polygon_atlas.png").exists() and not (out / "polygon_atlas.svg").exists()
     video = (
         out / "paper" / "animation.mp4"
         if (out / "paper" / "animation.mp4").exists()

@@ -32,6 +32,7 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--fps", type=float, default=20.0, help="animation frames per second (default: 20)")
     p.add_argument("--duration", type=float, default=None, help="override every scenario's duration, s")
     p.add_argument("--controllers", default=None, help="comma-separated controllers (default: all)")
+    p.add_argument("--formats", default="png,svg", help="figure formats (default: png,svg)")
     return p.parse_args(argv)
 
 
@@ -43,6 +44,7 @@ def run_demo(
     fps: float = 20.0,
     duration: float | None = None,
     controllers: str | None = None,
+    formats: str = "png,svg",
 ) -> Path:
     """Run the demo into ``out``; return the path of the combined ``metrics.md``.
 
@@ -54,6 +56,7 @@ def run_demo(
         metrics_markdown,
         metrics_table,
         parse_controllers,
+        parse_formats,
         run_batch,
         stdout_console,
         write_outputs,
@@ -61,6 +64,7 @@ def run_demo(
     from passivebot.plotting import animate, polygon_atlas, robots_of
 
     names = parse_controllers(controllers)
+    fmts = parse_formats(formats)
     scenarios = {s: load_with_overrides(s, duration) for s in SCENARIOS}
     # The cheap controller ("free", no brakes) last, so the long runs start first.
     order = sorted(names, key=lambda c: c == "free")
@@ -75,7 +79,7 @@ def run_demo(
     sections = ["# passivebot demo: controllers compared on the paper's experiment\n"]
     for scen_name, results in by_scenario.items():
         t0 = time.perf_counter()
-        write_outputs(results, out / scen_name, single=False)
+        write_outputs(results, out / scen_name, single=False, formats=fmts)
         sys.stderr.write(f"wrote {out / scen_name} in {time.perf_counter() - t0:.1f} s\n")
         metrics = {c: r.metrics for c, r in results.items()}
         description = scenarios[scen_name].description
@@ -83,7 +87,7 @@ def run_demo(
         sections.append(f"## {scen_name}\n\n{description}\n\n{metrics_markdown(metrics)}")
 
     paper = by_scenario["paper"]
-    atlas = polygon_atlas(robots_of(next(iter(paper.values())))[0], out / "polygon_atlas")
+    atlas = polygon_atlas(robots_of(next(iter(paper.values())))[0], out / "polygon_atlas", fmts)
     sys.stderr.write(f"wrote {', '.join(str(p) for p in atlas)}\n")
     shown = "distributed" if "distributed" in paper else next(iter(paper))
     t0 = time.perf_counter()
@@ -111,6 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             fps=args.fps,
             duration=args.duration,
             controllers=args.controllers,
+            formats=args.formats,
         )
     except CliError as exc:
         for line in exc.problems:
