@@ -26,6 +26,12 @@ __all__ = ["Plant", "PlantState"]
 FloatArray = NDArray[np.float64]
 
 
+def _seal(a: FloatArray) -> FloatArray:
+    """Make a freshly computed array read-only (no copy: nothing else refers to it)."""
+    a.setflags(write=False)
+    return a
+
+
 def _frozen(a: ArrayLike) -> FloatArray:
     arr = np.array(a, dtype=float)
     arr.setflags(write=False)
@@ -129,7 +135,7 @@ class Plant:
             brake_levels=_frozen(zeros),
             torques=_frozen(zeros),
             wheel_angles=_frozen(zeros),
-            wheel_speeds=_frozen(ws),
+            wheel_speeds=_seal(ws),
             odometry=_frozen(self.model.robot_poses(q)),
         )
 
@@ -164,7 +170,7 @@ class Plant:
         if human_forces is None:
             f = np.zeros((len(p.handles), 2))
         else:
-            f = check_array("human_forces", human_forces, last=(2,))
+            f = check_array("human_forces", human_forces)
             if f.shape != (len(p.handles), 2):
                 raise ValueError(f"human_forces: must have shape ({len(p.handles)}, 2), got shape {f.shape}")
         levels = brake_levels(np.array(state.brake_levels), cmd, state.t, p.dt, p.brake_time_constant, p.brake_failures)
@@ -175,13 +181,13 @@ class Plant:
         odo = self._odo.update(np.asarray(state.odometry), np.asarray(state.wheel_angles), angles, self.rng)
         new = PlantState(
             t=p.dt * (state.step_count + 1),
-            q=_frozen(q_next),
-            v=_frozen(out.velocity),
-            brake_levels=_frozen(levels),
-            torques=_frozen(out.impulses.reshape(self._shape) / p.dt),
-            wheel_angles=_frozen(angles),
-            wheel_speeds=_frozen(ws),
-            odometry=_frozen(odo),
+            q=_seal(q_next),
+            v=_seal(out.velocity),
+            brake_levels=_seal(levels),
+            torques=_seal(out.impulses.reshape(self._shape) / p.dt),
+            wheel_angles=_seal(angles),
+            wheel_speeds=_seal(ws),
+            odometry=_seal(odo),
             human_work=state.human_work + out.human_work,
             brake_dissipation=state.brake_dissipation + out.brake_dissipation,
             rolling_dissipation=state.rolling_dissipation + out.rolling_dissipation,
