@@ -25,6 +25,7 @@ from passivebot.brakes import allocate_brakes, feasible_force_polygon, motion_ty
 from passivebot.kinematics import OmniRobot, body_from_world, rot2, world_from_body
 from passivebot.plotting import (
     animate,
+    check_result,
     fig_brake_torques,
     fig_feasible_polygons,
     fig_forces,
@@ -193,6 +194,19 @@ def test_fig10_draws_every_path_with_equal_axes(res: Any) -> None:
     np.testing.assert_allclose(np.column_stack(_line(ax, "representative point").get_data()), res.object_pose[:, :2])
     for k in range(2):
         np.testing.assert_allclose(np.column_stack(_line(ax, f"robot {k + 1}").get_data()), res.robot_pose[:, k, :2])
+
+
+def test_inconsistent_result_shapes_are_named(res: Any) -> None:
+    bad = SimpleNamespace(**{**vars(res), "object_pose": res.object_pose[:-1]})
+    with pytest.raises(ValueError, match=r"^result\.object_pose: must have shape \(T, 3\) = \(61, 3\), got \(60, 3\)$"):
+        fig_paths({"x": bad})
+    bad = SimpleNamespace(**{**vars(res), "brake_torques": res.brake_torques[:, :1]})
+    with pytest.raises(ValueError, match=r"^result\.brake_torques: must have shape \(T, n, k\) = \(61, 2, \?\), got"):
+        fig_brake_torques(bad)
+    bad = SimpleNamespace(**{**vars(res), "human_force": None})
+    with pytest.raises(ValueError, match=r"^result\.human_force: missing$"):
+        list(anim.render_frames(bad, 2))
+    check_result(res)  # the consistent one passes
 
 
 def test_comparison_figures_need_a_result() -> None:

@@ -8,6 +8,7 @@ from passivebot.plotting.animation import ANIMATION_SUFFIXES, animate, ffmpeg_av
 from passivebot.plotting.figures import (
     FIGURE_FORMATS,
     ResultLike,
+    check_result,
     fig_brake_torques,
     fig_feasible_polygons,
     fig_forces,
@@ -29,6 +30,7 @@ __all__ = [
     "FIGURE_FORMATS",
     "ResultLike",
     "animate",
+    "check_result",
     "ffmpeg_available",
     "fig_brake_torques",
     "fig_feasible_polygons",

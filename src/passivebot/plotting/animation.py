@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from passivebot.kinematics import OmniRobot, rot2
-from passivebot.plotting.figures import ResultLike, new_figure, robots_of, scenario_value
+from passivebot.plotting.figures import ResultLike, check_result, new_figure, robots_of, scenario_value
 
 __all__ = [
     "ANIMATION_SUFFIXES",
@@ -125,6 +125,10 @@ def render_frames(
     """
     from matplotlib.patches import Circle, Polygon
 
+    check_result(
+        result,
+        ("t", "object_pose", "robot_pose", "human_force", "virtual_force", "brake_force", "path_points", "attachments"),
+    )
     idx = frame_indices(len(result.t), frames)
     t = np.asarray(result.t)
     obj = np.asarray(result.object_pose)

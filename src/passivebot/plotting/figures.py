@@ -35,6 +35,7 @@ if TYPE_CHECKING:
 __all__ = [
     "FIGURE_FORMATS",
     "ResultLike",
+    "check_result",
     "fig_brake_torques",
     "fig_feasible_polygons",
     "fig_forces",
@@ -152,6 +153,60 @@ def orientation_error_deg(result: ResultLike) -> FloatArray:
     return np.degrees(np.asarray(result.orientation_error, dtype=float))
 
 
+# Trailing shape of each array field, by the symbols T (samples), n (robots), k (wheels), P.
+_SHAPES: dict[str, tuple[str | int, ...]] = {
+    "t": ("T",),
+    "object_pose": ("T", 3),
+    "desired_pose": ("T", 3),
+    "orientation_error": ("T",),
+    "robot_pose": ("T", "n", 3),
+    "wheel_speeds": ("T", "n", "k"),
+    "brake_torques": ("T", "n", "k"),
+    "human_force": ("T", 2),
+    "virtual_force": ("T", "n", 2),
+    "brake_force": ("T", "n", 2),
+    "assist_force": ("T", "n", 2),
+    "path_points": ("P", 2),
+    "attachments": ("n", 2),
+    "max_brake_torque": ("n",),
+}
+
+
+def check_result(result: ResultLike, fields: Sequence[str] | None = None) -> None:
+    """Check that a result's arrays have consistent shapes (the figures' input boundary).
+
+    Parameters
+    ----------
+    result : ResultLike
+    fields : sequence of str, optional
+        The fields to check (default: all that the figures read).
+
+    Raises
+    ------
+    ValueError
+        Naming the first missing field or the first shape that disagrees, e.g.
+        ``result.object_pose: must have shape (T, 3) = (61, 3), got (60, 3)``.
+    """
+    sizes: dict[str, int] = {}
+    for name in fields if fields is not None else _SHAPES:
+        want = _SHAPES[name]
+        value = getattr(result, name, None)
+        if value is None:
+            raise ValueError(f"result.{name}: missing")
+        got = np.shape(value)
+        ok = len(got) == len(want)
+        if ok:
+            for sym, g in zip(want, got, strict=True):
+                if isinstance(sym, int):
+                    ok = ok and g == sym
+                else:
+                    ok = ok and sizes.setdefault(sym, g) == g
+        if not ok or (got and got[0] == 0):
+            named = ", ".join(str(x) for x in want)
+            known = ", ".join(str(sizes.get(x, "?")) if isinstance(x, str) else str(x) for x in want)
+            raise ValueError(f"result.{name}: must have shape ({named}) = ({known}), got {got}")
+
+
 def scenario_value(result: ResultLike, *keys: str | int) -> Any:
     """``result.scenario[k1][k2]…``, or None where the path does not exist.
 
@@ -192,8 +247,8 @@ def robots_of(result: ResultLike) -> tuple[OmniRobot, ...]:
 
     Taken from ``result.robots`` when it holds ``OmniRobot`` instances, else built from the
     scenario's ``robots[i].layout`` (``passivebot.scenario.LayoutSpec``, or its dict in a
-    saved result). The figures that need
-    a layout also take an explicit ``robots=`` argument, which wins.
+    saved result). The figures that need a layout also take an explicit ``robots=``
+    argument, which wins.
 
     Raises
     ------
@@ -202,14 +257,11 @@ def robots_of(result: ResultLike) -> tuple[OmniRobot, ...]:
     """
     n = np.asarray(result.robot_pose).shape[1]
     direct = getattr(result, "robots", None)
+    layouts: tuple[OmniRobot, ...] = ()
     if isinstance(direct, Iterable) and not isinstance(direct, str | bytes):
         seq = tuple(direct)
         if seq and all(isinstance(r, OmniRobot) for r in seq):
-            layouts: tuple[OmniRobot, ...] = seq
-        else:
-            layouts = ()
-    else:
-        layouts = ()
+            layouts = seq
     if not layouts:
         specs = scenario_value(result, "robots")
         try:
@@ -317,10 +369,12 @@ def _panel_title(i: int, label: str) -> str:
     return f"({letter}) {label}"
 
 
-def _check_results(results: Mapping[str, ResultLike]) -> list[tuple[str, ResultLike]]:
+def _check_results(results: Mapping[str, ResultLike], fields: Sequence[str]) -> list[tuple[str, ResultLike]]:
     items = list(results.items())
     if not items:
         raise ValueError("results: need at least one {label: result} entry, got an empty mapping")
+    for _, res in items:
+        check_result(res, fields)
     return items
 
 
@@ -333,7 +387,7 @@ def fig_paths(results: Mapping[str, ResultLike]) -> Figure:
     One panel per entry, equal axes, metres. Line labels: ``"desired path"``,
     ``"representative point"``, ``"robot 1"`` … ``"robot n"``.
     """
-    items = _check_results(results)
+    items = _check_results(results, ("t", "path_points", "object_pose", "robot_pose"))
     fig, axes = new_figure(1, len(items), panel_size=(4.8, 4.4), sharex=True, sharey=True)
     for i, (label, res) in enumerate(items):
         ax: Axes = axes[0, i]
@@ -368,7 +422,7 @@ def fig_orientation(results: Mapping[str, ResultLike]) -> Figure:
     error, so a heading that crosses ±180° does not jump by 360° against its reference. Line
     labels ``"desired"`` and ``"actual"``.
     """
-    items = _check_results(results)
+    items = _check_results(results, ("t", "desired_pose", "orientation_error"))
     fig, axes = new_figure(1, len(items), sharey=True)
     for i, (label, res) in enumerate(items):
         ax: Axes = axes[0, i]
@@ -391,7 +445,7 @@ def fig_orientation_error(results: Mapping[str, ResultLike]) -> Figure:
     Panels share the y axis so the controllers compare at a glance; each title carries the
     RMS error. Line label ``"orientation error"``.
     """
-    items = _check_results(results)
+    items = _check_results(results, ("t", "orientation_error"))
     fig, axes = new_figure(1, len(items), sharey=True)
     for i, (label, res) in enumerate(items):
         ax: Axes = axes[0, i]
@@ -417,6 +471,7 @@ def fig_forces(result: ResultLike) -> Figure:
     Top: the human force's world components and magnitude (labels ``"F_h x"``, ``"F_h y"``,
     ``"|F_h|"``). Bottom: ``|F_a|`` per robot (``"robot k |F_a|"``), N.
     """
+    check_result(result, ("t", "robot_pose", "human_force", "assist_force"))
     t = np.asarray(result.t)
     fh = np.asarray(result.human_force)
     fa = np.asarray(result.assist_force)
@@ -450,6 +505,7 @@ def fig_brake_torques(result: ResultLike) -> Figure:
 
     Line labels ``"wheel i"`` and ``"+tau_max"`` / ``"-tau_max"``, N m.
     """
+    check_result(result, ("t", "robot_pose", "brake_torques", "max_brake_torque"))
     t = np.asarray(result.t)
     tau = np.asarray(result.brake_torques)
     limits = np.broadcast_to(np.asarray(result.max_brake_torque, dtype=float), (tau.shape[1],))
@@ -518,6 +574,7 @@ def fig_feasible_polygons(
     """
     from passivebot.brakes import brake_force_from_torques, feasible_force_polygon
 
+    check_result(result, ("t", "robot_pose", "wheel_speeds", "brake_torques", "virtual_force", "brake_force"))
     t = np.asarray(result.t)
     layouts = tuple(robots) if robots is not None else robots_of(result)
     n = np.asarray(result.robot_pose).shape[1]
