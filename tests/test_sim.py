@@ -81,6 +81,17 @@ def test_energy_balance_and_brakes_never_push(controller: str) -> None:
     assert np.all((r.brake_commands >= 0) & (r.brake_commands <= r.max_brake_torque[None, :, None]))
 
 
+@pytest.mark.parametrize("name", ["paper", "paper-inline", "single", "slalom", "three-robots"])
+def test_every_builtin_runs_passively(name: str) -> None:
+    r = simulate(load_scenario(name).with_overrides({**STEPS, "duration": 2.0}))
+    m = r.metrics
+    assert r.controller == load_scenario(name).controller.name
+    assert r.robot_pose.shape[1] == len(load_scenario(name).robots)
+    assert r.progress[-1] > 0.2  # the human got it moving along the path
+    assert m["max_brake_power_W"] <= 1e-9
+    assert m["energy_balance_error_J"] < 0.02 * m["human_work_J"]
+
+
 def test_errors_are_consistent_with_the_poses() -> None:
     r = paper_run("distributed")
     d = r.object_pose[:, :2] - r.desired_pose[:, :2]
@@ -111,6 +122,20 @@ def test_free_run_on_a_line_moves_forward_without_braking() -> None:
     # No brakes: all the work is stored or lost to rolling and joint friction.
     m = r.metrics
     assert m["energy_balance_error_J"] < 0.02 * m["human_work_J"]
+
+
+def test_errors_are_of_the_recorded_instant_when_recording_faster_than_control() -> None:
+    # Record every plant step (100 Hz), control at 50 Hz: on a line along +x the progress is x
+    # and the lateral error is y at every sample, not those of the last control step.
+    offset = {"position": [0.1, 0.05], "heading_deg": 5.0}
+    r = simulate(line_scenario("distributed", record_rate=100.0, duration=2.0, initial_offset=offset))
+    assert r.t.size == 201
+    assert np.ptp(r.lateral_error) > 1e-3  # the error changes, so the check below has teeth
+    np.testing.assert_allclose(r.progress, r.object_pose[:, 0], atol=1e-12)
+    np.testing.assert_allclose(r.lateral_error, r.object_pose[:, 1], atol=1e-12)
+    # Commands are held between control steps (zero-order hold).
+    np.testing.assert_array_equal(r.brake_commands[1::2], r.brake_commands[0:-1:2])
+    assert np.any(np.diff(r.brake_commands[::2], axis=0) != 0)
 
 
 def test_recording_rate_and_duration() -> None:

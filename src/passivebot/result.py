@@ -55,7 +55,8 @@ class Result:
     robot_pose : ndarray, shape (T, n, 3)
         Robot centre poses ``(x, y, psi)``, world frame.
     wheel_speeds : ndarray, shape (T, n, k)
-        True wheel speeds, rad/s.
+        True wheel speeds over the step that ended at the sample (what the brakes acted
+        against, so ``brake_torques * wheel_speeds <= 0``), rad/s.
     brake_commands : ndarray, shape (T, n, k)
         Commanded brake magnitudes ``c_i`` in [0, tau_max], N m.
     brake_torques : ndarray, shape (T, n, k)

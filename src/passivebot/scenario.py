@@ -23,13 +23,20 @@ Assumptions of the built-ins (numbers the paper does not give)
 * Object: 20 kg, 1.2 m × 0.6 m (inertia from the rectangle, 3.0 kg m²); three-robots
   carries a 2.4 m × 0.6 m, 35 kg object.
 * Robots of ``paper`` at (0, ±0.25) m in the object frame (side by side, across the travel
-  direction, object heading = travel direction); ``paper-inline`` at (±0.4, 0) m.
-* Human: pushes at the rear edge of the object, wants 0.3 m/s, force gain 60 N s/m,
-  at most 60 N.
+  direction, object heading = travel direction); ``paper-inline`` at (±0.4, 0) m;
+  ``three-robots`` at (0.9, 0), (0, 0), (-0.9, 0) m; ``single``: one robot at the centre of
+  a 10 kg, 0.6 m × 0.6 m object.
+* Human: pushes along the object's heading at the rear edge of the object, wants 0.3 m/s,
+  speed-regulator gain 150 N s/m, at most 60 N (``three-robots``: 200 N s/m, 80 N;
+  ``single``: 100 N s/m, 40 N, pushing at the free joint along the path, since one robot
+  passes no moment and a push elsewhere would spin the object). With the brakes' drag the
+  object then moves at about 0.25 m/s and the paper path takes about 22 s.
 * Stand-in for Fig. 9: 1.5 m straight along +x, a 90° left arc of radius 1.5 m, 1.5 m
   straight (5.36 m). Desired orientation: the path tangent.
-* Controller gains kp = 200 N/m, kd = 80 N s/m on both axes.
-* Plant step 1 ms, control period 5 ms, recording 100 Hz, at most 30 s.
+* Controller gains kp = 200 N/m, kd = 80 N s/m on both axes; a robot slower than 1 mm/s
+  counts as able to give any force (eq. 18, held by static friction).
+* Plant step 1 ms, control period 5 ms, recording 100 Hz, at most 30 s (40 s for
+  ``slalom`` and ``three-robots``).
 * Initial error: the object starts 0.05 m to the left of the path start and turned by 5°.
 * Ideal sensors and brakes (no noise, lag or fault) unless a scenario says otherwise.
 """

@@ -174,7 +174,8 @@ def simulate(
         rec["feasible"].append(np.array([o.feasible for o in outputs], dtype=bool))
 
     for i in range(n_steps + 1):
-        if i % control_every == 0:
+        control_step = i % control_every == 0
+        if control_step:
             s_now, dist, lateral = path_errors(path, state.q[:2], s_hint)
             s_hint = s_now
             observations = plant.observe(state)
@@ -186,7 +187,7 @@ def simulate(
                 completed, finish_time = True, state.t
         force = np.asarray(human.force(state.t, state.q[:3], state.v[:3]), dtype=float)
         if i % record_every == 0 or completed or i == n_steps:
-            if i % record_every != 0:
+            if not control_step:  # errors of this very instant, not of the last control step
                 s_now, dist, lateral = path_errors(path, state.q[:2], s_hint)
             record(force)
         if completed or i == n_steps:

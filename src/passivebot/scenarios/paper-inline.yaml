@@ -11,7 +11,7 @@ human:
   model: pusher
   handle: [-0.6, 0.0]
   speed: 0.3
-  gain: 60.0
+  gain: 150.0
   max_force: 60.0
 path:
   kind: paper

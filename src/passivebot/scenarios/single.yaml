@@ -1,7 +1,7 @@
 # One PRP carrying a small object (Section II): the robot controls the position only; the
 # free joint lets the object turn freely, so the orientation error is not controlled.
 name: single
-description: One PRP with a small object on a straight line then the paper path
+description: One PRP under a small object on the paper path (Section II)
 robots:
   - attachment: [0.0, 0.0]
 object:
@@ -9,10 +9,14 @@ object:
   size: [0.6, 0.6]
 human:
   model: pusher
-  handle: [-0.3, 0.0]
+  # The free joint passes no moment, so a push anywhere but at the joint would spin the
+  # object about it: the human pushes at the joint. The orientation is not controlled.
+  handle: [0.0, 0.0]
   speed: 0.3
-  gain: 40.0
+  gain: 100.0
   max_force: 40.0
+  # Along the path, not along the object's heading (which nothing controls).
+  direction: path
 path:
   kind: paper
 controller:

@@ -12,7 +12,7 @@ human:
   model: pusher
   handle: [-0.6, 0.0]
   speed: 0.3
-  gain: 60.0
+  gain: 150.0
   max_force: 60.0
 path:
   kind: slalom
@@ -26,7 +26,7 @@ controller:
   kd: 80.0
 dt: 0.001
 control_period: 0.005
-duration: 30.0
+duration: 40.0
 record_rate: 100.0
 seed: 0
 initial_offset:

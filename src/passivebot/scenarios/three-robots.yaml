@@ -12,7 +12,7 @@ human:
   model: pusher
   handle: [-1.2, 0.0]
   speed: 0.3
-  gain: 80.0
+  gain: 200.0
   max_force: 80.0
 path:
   kind: paper
@@ -22,7 +22,7 @@ controller:
   kd: 80.0
 dt: 0.001
 control_period: 0.005
-duration: 30.0
+duration: 40.0
 record_rate: 100.0
 seed: 0
 initial_offset:
