@@ -1,0 +1,233 @@
+"""Closed loop on the plant: the per-robot controllers drive the simulated robots.
+
+A minimal harness (the scenario module does this for real): Plant at 1 kHz, one controller per
+robot stepped every plant step with that robot's observation only, a human who pushes at the
+rear handle along the object's axis (so the human gives no moment about the representative
+point: the robots' brakes alone steer the object) at up to 60 N to keep 0.3 m/s.
+
+Run this file as a script to print the comparison of the controllers on the paper path:
+``python tests/test_control_closed_loop.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from passivebot.control import Plan, make_controller
+from passivebot.path import Arc, CompositePath, Line, Path, paper_path
+from passivebot.plant import ObjectParams, Plant, PlantParams, RobotParams, SensorParams
+
+SIDE = ((0.0, 0.25), (0.0, -0.25))  # the paper's Fig. 8: side by side across the motion
+INLINE = ((0.4, 0.0), (-0.4, 0.0))  # one behind the other
+HANDLE = (-0.6, 0.0)
+START = (0.0, 0.05, math.radians(5.0))  # 5 cm left of the path start, turned 5°
+
+
+@dataclass(frozen=True)
+class Run:
+    t: np.ndarray  # (T,)
+    q: np.ndarray  # (T, n+3)
+    s: np.ndarray  # (T,) arc length of the nearest path point
+    heading_error: np.ndarray  # (T,) rad
+    lateral_error: np.ndarray  # (T,) m
+    power: np.ndarray  # (T, n, k) torque x wheel speed of the brakes, W
+    energy_error: float  # human work - (kinetic energy change + dissipation), J
+    human_work: float
+    brake_dissipation: float
+    finished: bool
+    feasible_fraction: float
+
+
+def short_path() -> CompositePath:
+    """0.4 m straight, a 90° left arc of radius 0.8 m, 0.4 m straight (fast tests)."""
+    return CompositePath([
+        Line((0.0, 0.0), (0.4, 0.0)),
+        Arc((0.4, 0.8), 0.8, -0.5 * math.pi, 0.5 * math.pi),
+        Line((1.2, 0.8), (1.2, 1.2)),
+    ])
+
+
+def simulate(
+    name: str,
+    attachments=SIDE,
+    *,
+    path: Path | None = None,
+    duration: float = 2.0,
+    speed: float = 0.3,
+    offset=START,
+    sensors: SensorParams | None = None,
+    seed: int = 0,
+    stop_at_end: bool = True,
+    control_every: int = 1,
+) -> Run:
+    att = np.asarray(attachments, dtype=float)
+    n = len(att)
+    robots = tuple(
+        RobotParams(mass=10.0, inertia=0.3, wheel_inertia=1e-4, rolling_resistance=0.02, joint_friction=0.05)
+        for _ in range(n)
+    )
+    params = PlantParams(
+        object=ObjectParams(mass=20.0, size=(1.2, 0.6)),
+        robots=robots,
+        attachments=tuple(map(tuple, att)),
+        handles=(HANDLE,),
+        dt=1e-3,
+        sensors=sensors or SensorParams(),
+    )
+    plant = Plant(params, rng=np.random.default_rng(seed))
+    path = path or paper_path()
+    plan = Plan(robots=tuple(r.robot for r in robots), attachments=att, path=path, kp=200.0, kd=80.0,
+                control_period=control_every * params.dt, v_eps=1e-3)
+    ctrls = [make_controller(name, plan, i) for i in range(n)]
+    q0 = np.zeros(3 + n)
+    q0[:3] = offset
+    q0[3:] = offset[2]
+    state = first = plant.reset(q0)
+    ts, qs, ss, he, le, pw = [], [], [], [], [], []
+    s_hint = None
+    feasible = 0
+    steps = round(duration / params.dt)
+    finished = False
+    commands = np.zeros((n, params.n_wheels))
+    for i in range(steps):
+        if i % control_every == 0:  # zero-order hold between control steps
+            outs = [c.step(o) for c, o in zip(ctrls, plant.observe(state), strict=True)]
+            feasible += sum(o.feasible for o in outs)
+            commands = np.array([o.commands for o in outs])
+        th = state.q[2]
+        axis = np.array([math.cos(th), math.sin(th)])
+        push = min(max(60.0 * (speed - float(state.v[:2] @ axis)), 0.0), 60.0) * axis
+        state = plant.step(state, commands, push[None])
+        s = float(path.nearest(state.q[:2], s_hint))
+        s_hint = s
+        ts.append(state.t)
+        qs.append(np.asarray(state.q))
+        ss.append(s)
+        he.append(math.remainder(state.q[2] - float(path.heading(s)), 2 * math.pi))
+        le.append(float(np.linalg.norm(state.q[:2] - path.point(s))))
+        pw.append(np.asarray(state.torques) * np.asarray(state.wheel_speeds))
+        if stop_at_end and s >= path.length - 1e-3:
+            finished = True
+            break
+    return Run(
+        t=np.array(ts), q=np.array(qs), s=np.array(ss), heading_error=np.array(he), lateral_error=np.array(le),
+        power=np.array(pw), energy_error=-plant.energy_balance(state, first), human_work=state.human_work,
+        brake_dissipation=state.brake_dissipation, finished=finished,
+        feasible_fraction=feasible / (n * math.ceil(len(ts) / control_every)),
+    )
+
+
+def metrics(run: Run, skip: float = 2.0) -> dict[str, float]:
+    """Orientation and position errors (after ``skip`` s of initial transient) and energies."""
+    m = run.t > skip
+    return {
+        "rms_heading_deg": float(np.degrees(np.sqrt(np.mean(run.heading_error[m] ** 2)))),
+        "max_heading_deg": float(np.degrees(np.max(np.abs(run.heading_error[m])))),
+        "rms_lateral_m": float(np.sqrt(np.mean(run.lateral_error[m] ** 2))),
+        "human_work_J": run.human_work,
+        "brake_J": run.brake_dissipation,
+        "time_s": float(run.t[-1]),
+        "finished": float(run.finished),
+    }
+
+
+# --------------------------------------------------------------------------- fast tests
+
+_RUNS: dict[str, Run] = {}
+
+
+def _short(name: str) -> Run:
+    if name not in _RUNS:
+        _RUNS[name] = simulate(name, path=short_path(), duration=1.5, control_every=5)
+    return _RUNS[name]
+
+
+@pytest.mark.parametrize("name", ["free", "nondistributed", "distributed", "capacity"])
+def test_brakes_never_push_and_energy_balances(name: str) -> None:
+    run = _short(name)
+    assert len(run.t) == 1500
+    # Passivity: no brake ever gives power (tau * phi_dot <= 0, up to rounding).
+    assert float(np.max(run.power)) <= 1e-9
+    # The human's work goes into kinetic energy and dissipation; what is left is the stepper's
+    # own numerical dissipation (O(h), never a gain: the plant's tests bound it by 20 J/s x h).
+    assert 0.0 <= run.energy_error <= 20.0 * 1e-3 * run.t[-1]
+    assert run.energy_error <= 2e-3 * run.human_work
+    if name == "free":
+        assert run.brake_dissipation == 0.0
+    else:
+        assert run.brake_dissipation > 0.0
+
+
+def test_braking_controllers_correct_the_initial_heading_error_and_free_does_not() -> None:
+    # Start 5° off and 5 cm left of the path; 1.5 s later the braking controllers have more than
+    # halved the error, the free robots have not changed it.
+    start = math.radians(5.0)
+    for name in ("nondistributed", "distributed", "capacity"):
+        run = _short(name)
+        assert abs(run.heading_error[-1]) < 0.7 * start, name
+        assert run.lateral_error[-1] < 0.7 * 0.05, name
+    assert abs(_short("free").heading_error[-1]) > 0.9 * start
+
+
+def test_identical_seeds_give_identical_runs_with_noisy_sensors() -> None:
+    noisy = SensorParams(wheel_speed_noise=0.05, joint_angle_noise=1e-3, odometry_increment_noise=1e-5)
+    a = simulate("capacity", path=short_path(), duration=0.5, sensors=noisy, seed=3)
+    b = simulate("capacity", path=short_path(), duration=0.5, sensors=noisy, seed=3)
+    c = simulate("capacity", path=short_path(), duration=0.5, sensors=noisy, seed=4)
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.power, b.power)
+    assert a.human_work == b.human_work
+    assert not np.array_equal(a.q, c.q)
+
+
+def test_single_prp_pushed_straight_converges_to_the_line() -> None:
+    # Section II, n = 1: the robot at the representative point, 8 cm left of a straight line.
+    run = simulate(
+        "nondistributed", attachments=((0.0, 0.0),), path=Line((0.0, 0.0), (5.0, 0.0)), duration=4.0,
+        offset=(0.0, 0.08, 0.0), control_every=5,
+    )
+    y = run.q[:, 1]
+    assert y[0] == pytest.approx(0.08, abs=1e-3)
+    assert abs(y[run.t <= 2.0][-1]) < 0.3 * 0.08  # mostly corrected within 2 s
+    assert np.max(-y) < 0.15 * 0.08  # overshoot below 15 %
+    assert abs(y[-1]) < 0.005
+    assert run.q[-1, 0] > 0.5  # while going forward
+
+
+# --------------------------------------------------------------------------- slow tests
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["nondistributed", "distributed", "capacity"])
+@pytest.mark.parametrize("attachments", [SIDE, INLINE], ids=["side", "inline"])
+def test_every_braking_controller_finishes_the_paper_path(name: str, attachments) -> None:
+    run = simulate(name, attachments, duration=40.0)
+    assert run.finished
+    m = metrics(run)
+    assert m["max_heading_deg"] < 5.0 and m["rms_lateral_m"] < 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("attachments", [SIDE, INLINE], ids=["side", "inline"])
+def test_capacity_beats_distributed_on_orientation_without_more_human_work(attachments) -> None:
+    ours = metrics(simulate("capacity", attachments, duration=40.0))
+    paper = metrics(simulate("distributed", attachments, duration=40.0))
+    assert ours["rms_heading_deg"] < paper["rms_heading_deg"]
+    assert ours["human_work_J"] <= paper["human_work_J"]
+
+
+if __name__ == "__main__":
+    names = sys.argv[1].split(",") if len(sys.argv) > 1 else ["free", "nondistributed", "distributed", "capacity"]
+    arrs = sys.argv[2].split(",") if len(sys.argv) > 2 else ["side", "inline"]
+    for arr in arrs:
+        for nm in names:
+            t0 = time.perf_counter()
+            res = metrics(simulate(nm, SIDE if arr == "side" else INLINE, duration=40.0))
+            wall = time.perf_counter() - t0
+            print(arr, nm, {k: round(v, 4) for k, v in res.items()}, f"{wall:.0f} s wall", flush=True)
