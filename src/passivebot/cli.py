@@ -423,13 +423,22 @@ def write_outputs(
 # --------------------------------------------------------------------------- commands
 
 ScenarioArg = Annotated[
-    str, typer.Argument(help="A built-in scenario name (see `passivebot scenarios`) or a YAML file.")
+    str,
+    typer.Argument(metavar="SCENARIO", help="A built-in scenario name (see `passivebot scenarios`) or a YAML file."),
 ]
-DurationOpt = Annotated[float | None, typer.Option("--duration", help="Override the scenario's duration, s.", min=0.0)]
-FormatsOpt = Annotated[str, typer.Option("--formats", help="Figure formats, comma-separated: png, svg, pdf.")]
+DurationOpt = Annotated[
+    float | None, typer.Option("--duration", metavar="SECONDS", help="Override the scenario's duration, s.", min=0.0)
+]
+FormatsOpt = Annotated[
+    str, typer.Option("--formats", metavar="FMT,...", help="Figure formats, comma-separated: png, svg, pdf.")
+]
 SetOpt = Annotated[
     list[str] | None,
-    typer.Option("--set", help="Override a scenario value, KEY=VALUE (YAML value), e.g. human.speed=0.4. Repeatable."),
+    typer.Option(
+        "--set",
+        metavar="KEY=VALUE",
+        help="Override a scenario value, KEY=VALUE (YAML value), e.g. human.speed=0.4. Repeatable.",
+    ),
 ]
 
 
@@ -438,10 +447,11 @@ SetOpt = Annotated[
 def run(
     scenario: ScenarioArg,
     controller: Annotated[
-        str | None, typer.Option("--controller", "-c", help="Controller name (default: the scenario's).")
+        str | None,
+        typer.Option("--controller", "-c", metavar="NAME", help="Controller name (default: the scenario's)."),
     ] = None,
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="Directory for the result, figures and metrics.")
+        Path | None, typer.Option("--out", "-o", metavar="DIR", help="Directory for the result, figures and metrics.")
     ] = None,
     duration: DurationOpt = None,
     set_: SetOpt = None,
@@ -466,15 +476,19 @@ def run(
 def compare(
     scenario: ScenarioArg,
     controllers: Annotated[
-        str | None, typer.Option("--controllers", help="Comma-separated controller names (default: all).")
+        str | None,
+        typer.Option("--controllers", metavar="A,B,...", help="Comma-separated controller names (default: all)."),
     ] = None,
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="Directory for results, comparison figures, metrics.md/json.")
+        Path | None,
+        typer.Option("--out", "-o", metavar="DIR", help="Directory for results, comparison figures, metrics.md/json."),
     ] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print only {controller: metrics} as JSON on stdout.")
     ] = False,
-    jobs: Annotated[int, typer.Option("--jobs", "-j", help="Simulations run in parallel (processes).")] = 1,
+    jobs: Annotated[
+        int, typer.Option("--jobs", "-j", metavar="N", help="Simulations run in parallel (processes).")
+    ] = 1,
     duration: DurationOpt = None,
     set_: SetOpt = None,
     formats: FormatsOpt = "png,svg",
@@ -513,8 +527,12 @@ def _load_result_dir(path: Path) -> Result:
 @app.command()
 @_handle_errors
 def plot(
-    result_dir: Annotated[Path, typer.Argument(help="A result directory (from run --out or compare --out).")],
-    out: Annotated[Path | None, typer.Option("--out", "-o", help="Where to write (default: RESULT_DIR).")] = None,
+    result_dir: Annotated[
+        Path, typer.Argument(metavar="RESULT_DIR", help="A result directory (from run --out or compare --out).")
+    ],
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", metavar="DIR", help="Where to write (default: RESULT_DIR).")
+    ] = None,
     formats: FormatsOpt = "png,svg",
 ) -> None:
     """Draw every figure of a saved result."""
@@ -534,13 +552,18 @@ def plot(
 @app.command()
 @_handle_errors
 def animate(
-    source: Annotated[str, typer.Argument(help="A result directory, or a scenario (name or YAML) to simulate.")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Output file, .mp4 or .gif.")],
+    source: Annotated[
+        str,
+        typer.Argument(
+            metavar="RESULT_DIR|SCENARIO", help="A result directory, or a scenario (name or YAML) to simulate."
+        ),
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", metavar="FILE", help="Output file, .mp4 or .gif.")],
     controller: Annotated[
-        str | None, typer.Option("--controller", "-c", help="Controller when simulating a scenario.")
+        str | None, typer.Option("--controller", "-c", metavar="NAME", help="Controller when simulating a scenario.")
     ] = None,
-    frames: Annotated[int, typer.Option("--frames", help="Number of frames.", min=1)] = 120,
-    fps: Annotated[float, typer.Option("--fps", help="Frames per second.", min=0.1)] = 20.0,
+    frames: Annotated[int, typer.Option("--frames", metavar="N", help="Number of frames.", min=1)] = 120,
+    fps: Annotated[float, typer.Option("--fps", metavar="FPS", help="Frames per second.", min=0.1)] = 20.0,
     duration: DurationOpt = None,
     set_: SetOpt = None,
 ) -> None:
@@ -575,7 +598,9 @@ def animate(
 
 @app.command()
 @_handle_errors
-def validate(file: Annotated[str, typer.Argument(help="A scenario YAML file (or a built-in name).")]) -> None:
+def validate(
+    file: Annotated[str, typer.Argument(metavar="FILE", help="A scenario YAML file (or a built-in name).")],
+) -> None:
     """Check a scenario file: print OK, or every problem (exit status 2)."""
     load_with_overrides(file)
     sys.stdout.write("OK\n")
@@ -596,7 +621,9 @@ def scenarios() -> None:
 
 @app.command()
 @_handle_errors
-def show(name: Annotated[str, typer.Argument(help="A built-in scenario name (or a YAML file).")]) -> None:
+def show(
+    name: Annotated[str, typer.Argument(metavar="NAME", help="A built-in scenario name (or a YAML file).")],
+) -> None:
     """Print a scenario as YAML: a starting point for one's own."""
     from passivebot.scenario import scenario_to_yaml
 
