@@ -214,6 +214,11 @@ def test_yaml_syntax_error_names_the_line(tmp_path: Path) -> None:
     assert "expected ',' or '}'" in msg
 
 
+def test_duplicate_key_is_an_error_with_its_line(tmp_path: Path) -> None:
+    p = write(tmp_path, "robots:\n  - attachment: [0, 0]\n    mass: 3\n    mass: 4\n")
+    assert load_problems(p) == [f"{p}: YAML syntax error at line 4, column 5: duplicate key 'mass'"]
+
+
 def test_empty_and_comment_only_files(tmp_path: Path) -> None:
     p = write(tmp_path, "")
     assert load_problems(p) == [f"{p}: file is empty"]
@@ -303,6 +308,14 @@ def test_overrides_set_values_and_wildcards() -> None:
         r["mass"] = 15
     d["robots"][1]["attachment"] = [0.0, -0.3]
     assert scenario_from_dict(d) == t
+
+
+def test_overrides_accept_numpy_values() -> None:
+    s = load_scenario("paper").with_overrides(
+        {"seed": np.int64(3), "human.speed": np.float64(0.4), "robots[0].attachment": np.array([0.0, 0.3])}
+    )
+    assert (s.seed, s.human.speed, s.robots[0].attachment) == (3, 0.4, (0.0, 0.3))  # type: ignore[union-attr]
+    assert type(s.seed) is int
 
 
 def test_overrides_are_revalidated() -> None:

@@ -414,7 +414,7 @@ class Scenario(_Model):
         problems: list[str] = []
         for key, value in overrides.items():
             try:
-                _set_path(data, _parse_key(key), value)
+                _set_path(data, _parse_key(key), _plain(value))
             except _OverrideError as e:
                 problems.append(f"override {key!r}: {e}")
         if problems:
@@ -630,11 +630,33 @@ def builtin_scenarios() -> list[str]:
     return sorted(p.name.removesuffix(".yaml") for p in _scenarios_dir().iterdir() if p.name.endswith(".yaml"))
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping (PyYAML would
+    silently keep the last one, hiding a typo'd copy-paste)."""
+
+
+def _construct_unique_mapping(loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: bool = False) -> Any:
+    seen: set[Any] = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        try:
+            duplicate = key in seen
+        except TypeError:  # an unhashable key: let the normal constructor report it
+            break
+        if duplicate:
+            raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+        seen.add(key)
+    return loader.construct_mapping(node, deep=deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique_mapping)
+
+
 def _parse_yaml(text: str, source: str) -> Any:
     if not text.strip():
         raise ScenarioError([f"{source}: file is empty"])
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader subclass: still safe
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         problem = getattr(exc, "problem", None) or str(exc)
@@ -696,6 +718,18 @@ def scenario_to_yaml(scenario: Scenario) -> str:
 
 class _OverrideError(Exception):
     pass
+
+
+def _plain(value: Any) -> Any:
+    """numpy scalars and arrays as Python numbers and lists (what YAML would give), so a sweep
+    may pass ``np.float64(0.4)`` or ``np.array([0, 0.3])``."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
 
 
 _KEY_PART = re.compile(r"^(?P<name>[A-Za-z_][A-Za-z0-9_]*)(?P<idx>(\[(\d+|\*)\])*)$")
