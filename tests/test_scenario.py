@@ -164,6 +164,14 @@ def test_cross_field_checks() -> None:
         "record_rate: must be <= 1/dt (100 Hz), got 1000.0",
         "robots[1].layout.wheel_angles_deg: every robot must have 3 wheels like robots[0], got 4",
     ]
+    d = base()
+    d["dt"] = 0.002
+    d["control_period"] = 0.005
+    d["record_rate"] = 300.0
+    assert problems(d) == [
+        "control_period: must be a whole multiple of dt (0.002), got 0.005",
+        "record_rate: 1/record_rate must be a whole multiple of dt (0.002), got 300.0",
+    ]
 
 
 def test_singular_wheel_layout_is_rejected() -> None:

@@ -173,3 +173,15 @@ def test_simulated_result_survives_save_and_load(tmp_path: Path) -> None:
         np.testing.assert_array_equal(getattr(back, name), getattr(r, name), err_msg=name, strict=True)
     assert back.metrics == r.metrics
     assert scenario_from_dict(back.scenario) == line_scenario("distributed", duration=0.5)
+
+
+@pytest.mark.slow
+def test_paper_at_full_resolution_completes_and_distributed_wins() -> None:
+    # The built-in as shipped (1 ms plant step, 200 Hz control): ~30 s of CPU per run.
+    nd = simulate(load_scenario("paper"), "nondistributed").metrics
+    di = simulate(load_scenario("paper"), "distributed").metrics
+    assert nd["completed"] and di["completed"]
+    assert di["rms_orientation_error_deg"] < nd["rms_orientation_error_deg"]
+    for m in (nd, di):
+        assert m["max_brake_power_W"] <= 1e-9
+        assert m["energy_balance_error_J"] < 0.01 * m["human_work_J"]

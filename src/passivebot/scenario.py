@@ -3,8 +3,8 @@
 A scenario file says everything a run needs: the robots (layout, masses, where they hold the
 object), the object, the human, the desired path, the controller and its gains, the time steps,
 sensor and brake imperfections, the seed and an initial error to correct. It is read with
-``yaml.safe_load`` and validated once, here, by a pydantic v2 schema; every problem found is
-reported as one line naming its key path and the bad value, e.g.
+PyYAML's safe loader (refusing a key given twice) and validated once, here, by a pydantic v2
+schema; every problem found is reported as one line naming its key path and the bad value, e.g.
 ``robots[1].mass: must be > 0, got -3``, all of them together in one :class:`ScenarioError`.
 
 Built-in scenarios ship with the package (``passivebot/scenarios/*.yaml``) and load by name:
@@ -131,6 +131,7 @@ class RobotSpec(_Model):
     mass: Positive = 10.0
     yaw_inertia: Positive = 0.3
     attachment: Vec2
+    # Start yaw of the robot relative to the object (the free-joint angle), degrees.
     initial_yaw_deg: Real = 0.0
     wheel_inertia: NonNegative = 1e-4
     rolling_resistance: NonNegative = 0.02
@@ -360,10 +361,21 @@ class Scenario(_Model):
         names = _controller_names()
         if self.controller.name not in names:
             problems.append(f"controller.name: must be one of {', '.join(names)}, got {self.controller.name!r}")
-        if self.control_period < self.dt * (1 - 1e-9):
+        # The loop counts plant steps: control and recording must fall on whole steps.
+        ratio = self.control_period / self.dt
+        if ratio < 1 - 1e-9:
             problems.append(f"control_period: must be >= dt ({self.dt!r}), got {self.control_period!r}")
-        if 1.0 / self.record_rate < self.dt * (1 - 1e-9):
+        elif abs(ratio - round(ratio)) > 1e-6 * ratio:
+            problems.append(
+                f"control_period: must be a whole multiple of dt ({self.dt!r}), got {self.control_period!r}"
+            )
+        ratio = 1.0 / (self.record_rate * self.dt)
+        if ratio < 1 - 1e-9:
             problems.append(f"record_rate: must be <= 1/dt ({1.0 / self.dt:g} Hz), got {self.record_rate!r}")
+        elif abs(ratio - round(ratio)) > 1e-6 * ratio:
+            problems.append(
+                f"record_rate: 1/record_rate must be a whole multiple of dt ({self.dt!r}), got {self.record_rate!r}"
+            )
         if self.duration < self.dt:
             problems.append(f"duration: must be >= dt ({self.dt!r}), got {self.duration!r}")
         n = len(self.robots)
