@@ -172,6 +172,20 @@ def test_fig12_plots_the_orientation_error_of_each_controller(res: Any) -> None:
         assert ax.get_title().endswith(f"RMS {rms:.2f}°")
     assert axes[0].get_title().startswith("(a) nondistributed")
     assert axes[1].get_title().startswith("(b) distributed")
+    # One scale for both (peaks 0.08 rad and 0.02 rad: no outlier).
+    peak = 1.1 * math.degrees(0.08) * np.max(np.abs(np.sin(2 * other.t)))
+    assert axes[0].get_ylim() == axes[1].get_ylim() == pytest.approx((-peak, peak))
+
+
+def test_fig12_gives_an_outlier_its_own_scale(res: Any) -> None:
+    wild = make_result("free", wobble=1.0)
+    # Two wild runs of four (as "free" and a failing controller on the paper scenario).
+    fig = fig_orientation_error({"free": wild, "a": res, "b": res, "c": wild})
+    axes = [ax for ax in fig.axes if ax.get_lines()]
+    assert [ax.get_title().endswith("(own scale)") for ax in axes] == [True, False, False, True]
+    peak = 1.1 * math.degrees(0.02) * np.max(np.abs(np.sin(2 * res.t)))
+    assert axes[1].get_ylim() == axes[2].get_ylim() == pytest.approx((-peak, peak))
+    assert axes[0].get_ylim()[1] > 50  # the wild run (about 57 deg) is not clipped
 
 
 def test_fig11_desired_is_continuous_and_actual_matches_modulo_360(res: Any) -> None:

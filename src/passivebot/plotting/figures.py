@@ -388,7 +388,8 @@ def fig_paths(results: Mapping[str, ResultLike]) -> Figure:
     ``"representative point"``, ``"robot 1"`` … ``"robot n"``.
     """
     items = _check_results(results, ("t", "path_points", "object_pose", "robot_pose"))
-    fig, axes = new_figure(1, len(items), panel_size=(4.8, 4.4), sharex=True, sharey=True)
+    # Axes not shared: a run that leaves the path (e.g. "free") must not shrink the others.
+    fig, axes = new_figure(1, len(items), panel_size=(4.8, 4.4))
     for i, (label, res) in enumerate(items):
         ax: Axes = axes[0, i]
         path = np.asarray(res.path_points)
@@ -405,7 +406,7 @@ def fig_paths(results: Mapping[str, ResultLike]) -> Figure:
                 label=f"robot {k + 1}",
             )
         ax.plot(obj[:1, 0], obj[:1, 1], "o", color="tab:red", ms=4)
-        ax.set_aspect("equal", adjustable="box")
+        ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.set_title(_panel_title(i, label))
@@ -423,7 +424,7 @@ def fig_orientation(results: Mapping[str, ResultLike]) -> Figure:
     labels ``"desired"`` and ``"actual"``.
     """
     items = _check_results(results, ("t", "desired_pose", "orientation_error"))
-    fig, axes = new_figure(1, len(items), sharey=True)
+    fig, axes = new_figure(1, len(items))
     for i, (label, res) in enumerate(items):
         ax: Axes = axes[0, i]
         t = np.asarray(res.t)
@@ -442,11 +443,17 @@ def fig_orientation(results: Mapping[str, ResultLike]) -> Figure:
 def fig_orientation_error(results: Mapping[str, ResultLike]) -> Figure:
     """Orientation error (actual − desired) against time, degrees (Fig. 12).
 
-    Panels share the y axis so the controllers compare at a glance; each title carries the
-    RMS error. Line label ``"orientation error"``.
+    Panels share one y scale so the controllers compare at a glance, except an outlier (peak
+    error over four times the smallest peak, e.g. the brake-free run) which gets its own
+    scale and says so in its title. Each title carries the RMS error. Line label
+    ``"orientation error"``.
     """
     items = _check_results(results, ("t", "orientation_error"))
-    fig, axes = new_figure(1, len(items), sharey=True)
+    fig, axes = new_figure(1, len(items))
+    peaks = np.array([float(np.max(np.abs(orientation_error_deg(r)), initial=0.0)) for _, r in items])
+    best = float(np.min(peaks))
+    outlier = peaks > 4.0 * best if best > 0 else np.zeros(len(items), dtype=bool)
+    common = 1.1 * float(np.max(peaks[~outlier], initial=0.0)) or 1.0
     for i, (label, res) in enumerate(items):
         ax: Axes = axes[0, i]
         t = np.asarray(res.t)
@@ -456,7 +463,10 @@ def fig_orientation_error(results: Mapping[str, ResultLike]) -> Figure:
         rms = float(np.sqrt(np.mean(err**2)))
         ax.set_xlabel("time [s]")
         ax.set_ylabel("orientation error [deg]")
-        ax.set_title(f"{_panel_title(i, label)} — RMS {rms:.2f}°")
+        own = " (own scale)" if outlier[i] else ""
+        if not outlier[i]:
+            ax.set_ylim(-common, common)
+        ax.set_title(f"{_panel_title(i, label)} — RMS {rms:.2f}°{own}")
         ax.grid(True, alpha=0.3)
     fig.suptitle("Orientation error (Fig. 12)")
     return fig
