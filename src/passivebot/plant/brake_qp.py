@@ -47,6 +47,9 @@ BoolArray = NDArray[np.bool_]
 
 #: Relative Tikhonov weight ``delta / max diag(H)`` used only to identify the active set.
 REGULARISATION = 1e-9
+# Retried once if daqp does not report optimality (e.g. cycling on a degenerate active set);
+# still only the partition depends on it, the velocity is recomputed exactly.
+_FALLBACK_REGULARISATION = 1e-6
 # Pivots of H_SS below this fraction of its largest diagonal are rounding: rank cut of the
 # projection (H_SS ~ squared singular values, so 1e-12 is a singular-value ratio of 1e-6).
 _RANK_CUT = 1e-12
@@ -106,7 +109,7 @@ def solve_brake_impulses(
     Raises
     ------
     RuntimeError
-        If daqp does not report an optimal solution (it cannot happen for a valid box QP).
+        If daqp reports no optimal solution even with the fallback regularisation 1e-6.
     """
     m = W.shape[0]
     positive = bounds > 0.0
@@ -119,11 +122,14 @@ def solve_brake_impulses(
     Wa, Xa, b = (W, X, bounds) if on is None else (W[on], X[:, on], bounds[on])
     H = Wa @ Xa
     H = 0.5 * (H + H.T)
-    delta = REGULARISATION * H.diagonal().max()
-    Hr = H.copy()
-    Hr.flat[:: H.shape[0] + 1] += delta
-    x, _, exitflag, info = daqp.solve(Hr, Wa @ v_free, np.zeros((0, b.size)), b.copy(), -b)
-    if exitflag != 1:
+    f = Wa @ v_free
+    for weight in (REGULARISATION, _FALLBACK_REGULARISATION):
+        Hr = H.copy()
+        Hr.flat[:: H.shape[0] + 1] += weight * H.diagonal().max()
+        x, _, exitflag, info = daqp.solve(Hr, f, np.zeros((0, b.size)), b.copy(), -b)
+        if exitflag == 1:
+            break
+    else:
         raise RuntimeError(f"brake QP: daqp exit flag {exitflag} (expected 1, optimal)")
     mult = info["lam"]
     stick = mult == 0.0
