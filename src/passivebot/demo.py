@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -27,7 +28,8 @@ SCENARIOS: tuple[str, ...] = ("paper", "paper-inline")
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m passivebot.demo", description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=Path("results"), help="output directory (default: results)")
-    p.add_argument("--jobs", type=int, default=2, help="simulations in parallel (default: 2, one per core)")
+    cores = os.cpu_count() or 2
+    p.add_argument("--jobs", type=int, default=cores, help=f"simulations in parallel (default: {cores}, one per core)")
     p.add_argument("--frames", type=int, default=150, help="animation frames (default: 150)")
     p.add_argument("--fps", type=float, default=20.0, help="animation frames per second (default: 20)")
     p.add_argument("--duration", type=float, default=None, help="override every scenario's duration, s")
