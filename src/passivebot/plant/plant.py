@@ -197,7 +197,11 @@ class Plant:
         return new, out
 
     def observe(self, state: PlantState) -> tuple[RobotObservation, ...]:
-        """One :class:`~passivebot.observation.RobotObservation` per robot, from its own sensors."""
+        """One :class:`~passivebot.observation.RobotObservation` per robot, from its own sensors.
+
+        With noisy sensors each call draws fresh noise from the plant's ``rng`` (so the same
+        sequence of calls with the same seed gives the same readings).
+        """
         angles, speeds = self._odo.read_wheels(np.asarray(state.wheel_angles), np.asarray(state.wheel_speeds), self.rng)
         joints = self._odo.read_joints(state.q[3:] - state.q[2], self.rng)
         return tuple(
