@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from passivebot.control import Plan, make_controller
+from passivebot.control import Plan, make_controller, paper_compensation
 from passivebot.path import Arc, CompositePath, Line, Path, paper_path
 from passivebot.plant import ObjectParams, Plant, PlantParams, RobotParams, SensorParams
 
@@ -65,6 +65,8 @@ def simulate(
     seed: int = 0,
     stop_at_end: bool = True,
     control_every: int = 1,
+    record_every: int = 1,
+    probe=None,
 ) -> Run:
     att = np.asarray(attachments, dtype=float)
     n = len(att)
@@ -100,10 +102,15 @@ def simulate(
             outs = [c.step(o) for c, o in zip(ctrls, plant.observe(state), strict=True)]
             feasible += sum(o.feasible for o in outs)
             commands = np.array([o.commands for o in outs])
+            if probe is not None:
+                probe(ctrls)
         th = state.q[2]
         axis = np.array([math.cos(th), math.sin(th)])
         push = min(max(60.0 * (speed - float(state.v[:2] @ axis)), 0.0), 60.0) * axis
         state = plant.step(state, commands, push[None])
+        pw.append(np.asarray(state.torques) * np.asarray(state.wheel_speeds))
+        if i % record_every and i != steps - 1:
+            continue
         s = float(path.nearest(state.q[:2], s_hint))
         s_hint = s
         ts.append(state.t)
@@ -111,7 +118,6 @@ def simulate(
         ss.append(s)
         he.append(math.remainder(state.q[2] - float(path.heading(s)), 2 * math.pi))
         le.append(float(np.linalg.norm(state.q[:2] - path.point(s))))
-        pw.append(np.asarray(state.torques) * np.asarray(state.wheel_speeds))
         if stop_at_end and s >= path.length - 1e-3:
             finished = True
             break
@@ -119,7 +125,7 @@ def simulate(
         t=np.array(ts), q=np.array(qs), s=np.array(ss), heading_error=np.array(he), lateral_error=np.array(le),
         power=np.array(pw), energy_error=-plant.energy_balance(state, first), human_work=state.human_work,
         brake_dissipation=state.brake_dissipation, finished=finished,
-        feasible_fraction=feasible / (n * math.ceil(len(ts) / control_every)),
+        feasible_fraction=feasible / (n * math.ceil(len(pw) / control_every)),
     )
 
 
@@ -222,12 +228,56 @@ def test_capacity_beats_distributed_on_orientation_without_more_human_work(attac
     assert ours["human_work_J"] <= paper["human_work_J"]
 
 
+def paper_sign_statistics(attachments, duration: float = 40.0) -> dict[str, float]:
+    """How often eqs. 26–27 (signs from the receiver's own force) give the wrong moment.
+
+    At every control step of a ``distributed`` run, from robot 0's own estimate: the missing
+    moment ``N_un`` (eq. 21) and the moment ``N_c`` of the compensation of all robots. Returns
+    the fractions of steps with ``N_un != 0`` where ``N_c`` has the right sign, the wrong sign,
+    or is zero, and the median of ``N_c / N_un``.
+    """
+    from passivebot.control import cannot_generate, missing_moment, object_frame, unachievable_force
+    from passivebot.kinematics import cross2
+
+    pairs: list[tuple[float, float]] = []
+
+    def probe(ctrls) -> None:
+        c = ctrls[0]
+        est, ref = c.last_estimate, c.last_reference
+        if est is None or ref is None:
+            return
+        forces = object_frame(est.heading, c.all_virtual_forces(est, ref))
+        vel = object_frame(est.heading, est.robot_velocities)
+        r = c.plan.r_re
+        unable = cannot_generate(vel, forces, v_eps=c.plan.v_eps)
+        n_un = missing_moment(r, unachievable_force(forces, unable))
+        comp = paper_compensation(r, vel, forces, v_eps=c.plan.v_eps)
+        if n_un != 0.0:
+            pairs.append((n_un, float(np.sum(-cross2(r, comp)))))
+
+    simulate("distributed", attachments, duration=duration, probe=probe)
+    a = np.array(pairs)
+    right = np.sign(a[:, 1]) == np.sign(a[:, 0])
+    zero = a[:, 1] == 0.0
+    return {
+        "steps": float(len(a)),
+        "right": float(np.mean(right)),
+        "wrong": float(np.mean(~right & ~zero)),
+        "zero": float(np.mean(zero)),
+        "median_ratio": float(np.median(a[:, 1] / a[:, 0])),
+    }
+
+
 if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "signs":
+        for arr in ("side", "inline"):
+            print(arr, paper_sign_statistics(SIDE if arr == "side" else INLINE), flush=True)
+        sys.exit(0)
     names = sys.argv[1].split(",") if len(sys.argv) > 1 else ["free", "nondistributed", "distributed", "capacity"]
     arrs = sys.argv[2].split(",") if len(sys.argv) > 2 else ["side", "inline"]
     for arr in arrs:
         for nm in names:
             t0 = time.perf_counter()
-            res = metrics(simulate(nm, SIDE if arr == "side" else INLINE, duration=40.0))
+            res = metrics(simulate(nm, SIDE if arr == "side" else INLINE, duration=40.0, record_every=10))
             wall = time.perf_counter() - t0
             print(arr, nm, {k: round(v, 4) for k, v in res.items()}, f"{wall:.0f} s wall", flush=True)

@@ -292,3 +292,43 @@ def test_capacity_controller_polygon_cache_is_exact() -> None:
         w[rng.random(3) < 0.1] = 0.0
         np.testing.assert_array_equal(ctrl._polygon(w), feasible_force_polygon(robot, w))
     assert 1 < len(ctrl._polygons) <= 27
+
+
+def test_braking_part_removes_only_the_push_along_the_motion() -> None:
+    from passivebot.control import braking_part
+
+    v = np.array([[1.0, 0.0], [1.0, 0.0], [1e-4, 0.0], [0.6, 0.8]])
+    f = np.array([[2.0, 3.0], [-2.0, 3.0], [2.0, 3.0], [3.0, 4.0]])
+    np.testing.assert_allclose(
+        braking_part(v, f, v_eps=1e-3), [[0.0, 3.0], [-2.0, 3.0], [2.0, 3.0], [0.0, 0.0]], atol=1e-15
+    )
+
+
+def test_moment_weighted_projection_spans_eq10_to_the_exact_moment() -> None:
+    from passivebot.control.ours import moment_weighted_projection
+
+    rng = np.random.default_rng(12)
+    robot = OmniRobot()
+    for _ in range(60):
+        w = robot.wheel_speeds(rng.normal(size=3))
+        poly = feasible_force_polygon(robot, w)
+        target = rng.normal(scale=150.0, size=2)
+        arm = rng.normal(size=2)
+        # priority 0 is eq. 10's nearest point: the lead's allocation, an independent code path.
+        np.testing.assert_allclose(
+            moment_weighted_projection(poly, target, arm, 0.0), allocate_brakes(robot, w, target).force, atol=1e-8
+        )
+        # A finite priority minimises the weighted distance (brute force over the polygon).
+        rho = 3.0
+        got = moment_weighted_projection(poly, target, arm, rho)
+        u = arm / np.linalg.norm(arm)
+        A = np.eye(2) + rho * np.outer(u, u)
+        pts = np.vstack([rng.dirichlet(np.ones(len(poly)), size=5000) @ poly, poly])
+        d = np.einsum("ij,jk,ik->i", pts - target, A, pts - target)
+        assert (got - target) @ A @ (got - target) <= d.min() + 1e-6
+        assert len(poly) == 1 or _in_polygon(poly, got)
+        # The limit priority -> inf is the moment-preserving point.
+        far = moment_weighted_projection(poly, target, arm, 1e12)
+        exact = moment_weighted_projection(poly, target, arm, math.inf)
+        np.testing.assert_allclose(exact, moment_preserving_projection(poly, target, arm))
+        assert abs((far - exact) @ arm) <= 1e-3 * (1 + abs(exact @ arm))

@@ -27,6 +27,7 @@ report):
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -47,6 +48,7 @@ __all__ = [
     "compensation_direction",
     "moment_arm",
     "moment_preserving_projection",
+    "moment_weighted_projection",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -245,11 +247,52 @@ def moment_preserving_projection(polygon: ArrayLike, target: ArrayLike, arm: Arr
     return np.asarray(level * u + lam * w)
 
 
+def moment_weighted_projection(polygon: ArrayLike, target: ArrayLike, arm: ArrayLike, priority: float) -> FloatArray:
+    """The polygon point nearest to ``target`` in the metric ``I + priority u u^T``, ``u = arm/|arm|``.
+
+    The force error along the moment arm (the part that changes the moment about the
+    representative point) counts ``1 + priority`` times: ``priority = 0`` is eq. 10's nearest
+    point, ``priority = inf`` is :func:`moment_preserving_projection`.
+
+    Parameters
+    ----------
+    polygon : array-like, shape (m, 2)
+        Convex polygon, counter-clockwise vertices, N.
+    target : array-like, shape (2,)
+        Planned force, N.
+    arm : array-like, shape (2,)
+        Moment arm (:func:`moment_arm`) in the polygon's frame, m.
+    priority : float
+        ``>= 0``, dimensionless.
+
+    Returns
+    -------
+    ndarray, shape (2,)
+    """
+    p = np.asarray(arm, dtype=float)
+    pn = float(np.hypot(p[0], p[1]))
+    if math.isinf(priority):
+        return moment_preserving_projection(polygon, target, arm)
+    poly = np.asarray(polygon, dtype=float).reshape(-1, 2)
+    x = np.asarray(target, dtype=float)
+    if pn == 0.0 or priority == 0.0:
+        return _nearest_on_polygon(poly, x)
+    u = p / pn
+    # S = (I + priority u u^T)^(1/2) maps the metric to the Euclidean one; a linear map with
+    # det > 0 keeps the polygon convex and counter-clockwise.
+    g = math.sqrt(1.0 + priority) - 1.0
+    S = np.eye(2) + g * np.outer(u, u)
+    S_inv = np.eye(2) + (1.0 / (1.0 + g) - 1.0) * np.outer(u, u)
+    return np.asarray(S_inv @ _nearest_on_polygon(poly @ S.T, S @ x))
+
+
 class CapacityController(RobotController):
     """Ours: :func:`capacity_compensation` planned from this robot's estimate, realised on its
-    exact polygon by :func:`moment_preserving_projection`."""
+    exact polygon by :func:`moment_weighted_projection` with :attr:`moment_priority`."""
 
     name = "capacity"
+    #: Weight of the moment in the realisation (0: eq. 10's nearest point, inf: exact moment).
+    moment_priority: ClassVar[float] = math.inf
 
     def __init__(self, plan: Plan, index: int) -> None:
         super().__init__(plan, index)
@@ -282,4 +325,4 @@ class CapacityController(RobotController):
         arm_world = world_from_body(est.heading, moment_arm(self.plan.r_re[self.index]))
         arm_robot = body_from_world(est.own_yaw, arm_world)
         poly = self._polygon(np.asarray(obs.wheel_speeds, dtype=float))
-        return moment_preserving_projection(poly, force_robot, arm_robot)
+        return moment_weighted_projection(poly, force_robot, arm_robot, self.moment_priority)
