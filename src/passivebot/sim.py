@@ -25,7 +25,7 @@ sensors and for the human, so the same seed gives identical arrays.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from passivebot.control import CONTROLLERS, ControlOutput, make_controller
 from passivebot.kinematics import cross2
+from passivebot.observation import RobotObservation
 from passivebot.plant import Plant
 from passivebot.result import Result, compute_metrics
 from passivebot.scenario import (
@@ -44,7 +45,7 @@ from passivebot.scenario import (
     initial_object_pose,
 )
 
-__all__ = ["FINISH_TOLERANCE", "path_errors", "simulate", "wrap_angle"]
+__all__ = ["FINISH_TOLERANCE", "Simulation", "path_errors", "simulate", "wrap_angle"]
 
 FloatArray = NDArray[np.float64]
 
@@ -87,13 +88,244 @@ def path_errors(path: Any, position: FloatArray, s_hint: float | None) -> tuple[
     return s, float(math.hypot(d[0], d[1])), lateral
 
 
+def _check_controller(scenario: Scenario, controller: str | None) -> str:
+    name = scenario.controller.name if controller is None else controller
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller: must be one of {', '.join(sorted(CONTROLLERS))}, got {name!r}")
+    return name
+
+
+class Simulation:
+    """The one simulation loop, driven from outside: shared by :func:`simulate` and the runtime.
+
+    The caller alternates, until :attr:`done`::
+
+        if sim.control_due:
+            outputs = [controller_j.step(o) for j, o in enumerate(sim.observations())]
+            sim.apply(outputs)
+        sim.advance()
+        ...
+        result = sim.finish()
+
+    In-process, the controllers are objects of this process (:func:`simulate`); in the runtime
+    the plant process publishes :meth:`observations` and applies the commands that came back
+    over the network (or the watchdog's safe ones), so both runs share every line of physics,
+    recording and metrics.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The validated scenario.
+    controller : str, optional
+        A key of ``passivebot.control.CONTROLLERS``; None takes the scenario's own. It only
+        builds the plan (the orientation mode, gains) and names the result; the controllers
+        themselves run wherever the caller runs them.
+
+    Raises
+    ------
+    ValueError
+        If ``controller`` is not a registered name.
+    """
+
+    def __init__(self, scenario: Scenario, controller: str | None = None) -> None:
+        self.scenario = scenario
+        self.controller = _check_controller(scenario, controller)
+        self.path = build_path(scenario)
+        self.plan = build_plan(scenario, self.controller, path=self.path)
+        self.params = build_plant_params(scenario)
+        plant_seq, human_seq = np.random.SeedSequence(scenario.seed).spawn(2)
+        self.plant = Plant(self.params, rng=np.random.default_rng(plant_seq))
+        self.human = build_human(scenario, self.path)
+        self.human.reset(np.random.default_rng(human_seq))
+
+        pose0 = initial_object_pose(scenario, self.path)
+        yaws0 = pose0[2] + np.radians([r.initial_yaw_deg for r in scenario.robots])
+        self.state = self.plant.reset(q0=np.concatenate([pose0, yaws0]))
+
+        n, k = self.params.n_robots, self.params.n_wheels
+        dt = scenario.dt
+        self.control_every = max(1, round(scenario.control_period / dt))
+        self.record_every = max(1, round(1.0 / (scenario.record_rate * dt)))
+        self.n_steps = math.ceil(scenario.duration / dt - 1e-9)
+        self._finish_s = self.path.length - FINISH_TOLERANCE
+
+        self._rec: dict[str, list[Any]] = {key: [] for key in _RECORDED}
+        self._control_feasible: list[NDArray[np.bool_]] = []
+        self.commands: FloatArray = np.zeros((n, k))
+        zero2 = np.zeros(2)
+        self._outputs: list[ControlOutput] = [ControlOutput(np.zeros(k), zero2, zero2, zero2, False) for _ in range(n)]
+        self._s_hint: float | None = None
+        self._s_now, self._dist, self._lateral = path_errors(self.path, self.state.q[:2], None)
+        self.completed = False
+        self.finish_time: float | None = None
+        #: Index of the current plant step (0 .. n_steps).
+        self.step_index = 0
+        self.done = False
+        self._observed = False
+
+    @property
+    def n_robots(self) -> int:
+        """Number of robots ``n``."""
+        return self.params.n_robots
+
+    @property
+    def t(self) -> float:
+        """Simulated time of the current state, s."""
+        return float(self.state.t)
+
+    @property
+    def control_step(self) -> int:
+        """Index of the current (or last) control step: ``step_index // control_every``."""
+        return self.step_index // self.control_every
+
+    @property
+    def control_due(self) -> bool:
+        """True when the controllers must be stepped before :meth:`advance`."""
+        return not self.done and self.step_index % self.control_every == 0
+
+    def observations(self) -> tuple[RobotObservation, ...]:
+        """Each robot's own observation at this control step (draws the sensor noise).
+
+        Call once per control step, before :meth:`apply`.
+
+        Raises
+        ------
+        RuntimeError
+            If no control step is due.
+        """
+        if not self.control_due:
+            raise RuntimeError(f"observations: no control step is due at plant step {self.step_index}")
+        self._s_now, self._dist, self._lateral = path_errors(self.path, self.state.q[:2], self._s_hint)
+        self._s_hint = self._s_now
+        self._observed = True
+        return self.plant.observe(self.state)
+
+    def apply(self, outputs: Sequence[ControlOutput]) -> None:
+        """Hold these brake decisions (one per robot, in index order) until the next control step.
+
+        Raises
+        ------
+        RuntimeError
+            If :meth:`observations` was not called for this control step.
+        ValueError
+            If there is not one output per robot.
+        """
+        if not self._observed:
+            raise RuntimeError("apply: call observations() first at this control step")
+        if len(outputs) != self.n_robots:
+            raise ValueError(f"outputs: must hold one ControlOutput per robot ({self.n_robots}), got {len(outputs)}")
+        self._outputs = list(outputs)
+        self.commands = np.array([o.commands for o in outputs], dtype=float)
+        self._control_feasible.append(np.array([o.feasible for o in outputs], dtype=bool))
+        self._observed = False
+        if self._s_now >= self._finish_s:
+            self.completed, self.finish_time = True, self.t
+
+    def advance(self) -> None:
+        """The human's force, a record if one is due, then one plant step (or the end of the run).
+
+        Raises
+        ------
+        RuntimeError
+            If a control step is due and :meth:`apply` has not been called, or the run is done.
+        """
+        if self.done:
+            raise RuntimeError("advance: the run is done")
+        control = self.step_index % self.control_every == 0
+        if control and (self._observed or len(self._control_feasible) <= self.control_step):
+            raise RuntimeError("advance: a control step is due; call observations() and apply() first")
+        i, state = self.step_index, self.state
+        force = np.asarray(self.human.force(state.t, state.q[:3], state.v[:3]), dtype=float)
+        if i % self.record_every == 0 or self.completed or i == self.n_steps:
+            if not control:  # errors of this very instant, not of the last control step
+                self._s_now, self._dist, self._lateral = path_errors(self.path, state.q[:2], self._s_hint)
+            self._record(force)
+        if self.completed or i == self.n_steps:
+            self.done = True
+            return
+        self.state = self.plant.step(state, self.commands, force.reshape(1, 2))
+        self.step_index = i + 1
+
+    def _record(self, force: FloatArray) -> None:
+        rec, state, plant = self._rec, self.state, self.plant
+        q = state.q
+        heading_d = self.plan.desired_heading(self._s_now)[0]
+        outputs = self._outputs
+        rec["t"].append(state.t)
+        rec["object_pose"].append(q[:3].copy())
+        rec["robot_pose"].append(plant.robot_poses(state))
+        rec["wheel_speeds"].append(np.asarray(state.wheel_speeds, dtype=float).copy())
+        rec["brake_commands"].append(self.commands.copy())
+        rec["brake_torques"].append(np.asarray(state.torques, dtype=float).copy())
+        rec["human_force"].append(np.asarray(force, dtype=float).reshape(2))
+        rec["kinetic_energy"].append(plant.kinetic_energy(state))
+        rec["human_work"].append(state.human_work)
+        rec["dissipation"].append(state.dissipation)
+        rec["desired_pose"].append(np.array([*np.asarray(self.path.point(self._s_now), dtype=float), heading_d]))
+        rec["progress"].append(self._s_now)
+        rec["position_error"].append(self._dist)
+        rec["lateral_error"].append(self._lateral)
+        rec["orientation_error"].append(wrap_angle(float(q[2]) - heading_d))
+        rec["virtual_force"].append(np.array([o.virtual_force for o in outputs]))
+        rec["brake_force"].append(np.array([o.brake_force for o in outputs]))
+        rec["assist_force"].append(np.array([o.assist for o in outputs]))
+        rec["feasible"].append(np.array([o.feasible for o in outputs], dtype=bool))
+
+    def finish(self) -> Result:
+        """The recorded arrays and their metrics.
+
+        Raises
+        ------
+        RuntimeError
+            If the run is not done.
+        """
+        if not self.done:
+            raise RuntimeError("finish: the run is not done; keep calling advance()")
+        scenario, n = self.scenario, self.n_robots
+        arrays = {key: np.asarray(val) for key, val in self._rec.items()}
+        arrays["feasible"] = arrays["feasible"].astype(bool)
+        cf = np.asarray(self._control_feasible, dtype=bool).reshape(-1, n)
+        length = self.path.length
+        n_points = max(200, math.ceil(length / _PATH_SAMPLE_SPACING) + 1)
+        path_points = np.asarray(self.path.point(np.linspace(0.0, length, n_points)), dtype=float)
+        metrics = compute_metrics(
+            t=arrays["t"],
+            position_error=arrays["position_error"],
+            orientation_error=arrays["orientation_error"],
+            human_force=arrays["human_force"],
+            assist_force=arrays["assist_force"],
+            kinetic_energy=arrays["kinetic_energy"],
+            human_work=arrays["human_work"],
+            dissipation=arrays["dissipation"],
+            brake_torques=arrays["brake_torques"],
+            wheel_speeds=arrays["wheel_speeds"],
+            control_feasible=cf,
+            completed=self.completed,
+            finish_time=self.finish_time,
+        )
+        from passivebot import __version__
+
+        return Result(
+            **arrays,
+            control_feasible=cf,
+            path_points=path_points,
+            attachments=np.array([r.attachment for r in scenario.robots], dtype=float),
+            max_brake_torque=np.array([r.layout.max_brake_torque for r in scenario.robots], dtype=float),
+            controller=self.controller,
+            scenario=scenario.model_dump(mode="json"),
+            seed=scenario.seed,
+            version=__version__,
+            metrics=metrics,
+        )
+
+
 def simulate(
     scenario: Scenario,
     controller: str | None = None,
     *,
     progress: Callable[[float], None] | None = None,
 ) -> Result:
-    """Run one scenario.
+    """Run one scenario in this process: every robot's controller is an object here.
 
     Parameters
     ----------
@@ -114,125 +346,24 @@ def simulate(
     ValueError
         If ``controller`` is not a registered name.
     """
-    name = scenario.controller.name if controller is None else controller
-    if name not in CONTROLLERS:
-        raise ValueError(f"controller: must be one of {', '.join(sorted(CONTROLLERS))}, got {name!r}")
-
-    path = build_path(scenario)
-    plan = build_plan(scenario, name, path=path)
-    params = build_plant_params(scenario)
-    plant_seq, human_seq = np.random.SeedSequence(scenario.seed).spawn(2)
-    plant = Plant(params, rng=np.random.default_rng(plant_seq))
-    human = build_human(scenario, path)
-    human.reset(np.random.default_rng(human_seq))
-    controllers = [make_controller(name, plan, k) for k in range(params.n_robots)]
+    sim = Simulation(scenario, controller)
+    controllers = [make_controller(sim.controller, sim.plan, j) for j in range(sim.n_robots)]
     for c in controllers:
         c.reset()
-
-    pose0 = initial_object_pose(scenario, path)
-    yaws0 = pose0[2] + np.radians([r.initial_yaw_deg for r in scenario.robots])
-    state = plant.reset(q0=np.concatenate([pose0, yaws0]))
-
-    n, k = params.n_robots, params.n_wheels
-    dt = scenario.dt
-    control_every = max(1, round(scenario.control_period / dt))
-    record_every = max(1, round(1.0 / (scenario.record_rate * dt)))
-    n_steps = math.ceil(scenario.duration / dt - 1e-9)
-    report_every = max(1, n_steps // 100)
-    finish_s = path.length - FINISH_TOLERANCE
-
-    rec: dict[str, list[Any]] = {key: [] for key in _RECORDED}
-    control_feasible: list[NDArray[np.bool_]] = []
-    commands = np.zeros((n, k))
-    outputs: list[ControlOutput] = [c.safe_output() for c in controllers]
-    s_hint: float | None = None
-    s_now, dist, lateral = path_errors(path, state.q[:2], None)
-    completed = False
-    finish_time: float | None = None
-
-    def record(force: FloatArray) -> None:
-        q = state.q
-        heading_d = plan.desired_heading(s_now)[0]
-        rec["t"].append(state.t)
-        rec["object_pose"].append(q[:3].copy())
-        rec["robot_pose"].append(plant.robot_poses(state))
-        rec["wheel_speeds"].append(np.asarray(state.wheel_speeds, dtype=float).copy())
-        rec["brake_commands"].append(commands.copy())
-        rec["brake_torques"].append(np.asarray(state.torques, dtype=float).copy())
-        rec["human_force"].append(np.asarray(force, dtype=float).reshape(2))
-        rec["kinetic_energy"].append(plant.kinetic_energy(state))
-        rec["human_work"].append(state.human_work)
-        rec["dissipation"].append(state.dissipation)
-        rec["desired_pose"].append(np.array([*np.asarray(path.point(s_now), dtype=float), heading_d]))
-        rec["progress"].append(s_now)
-        rec["position_error"].append(dist)
-        rec["lateral_error"].append(lateral)
-        rec["orientation_error"].append(wrap_angle(float(q[2]) - heading_d))
-        rec["virtual_force"].append(np.array([o.virtual_force for o in outputs]))
-        rec["brake_force"].append(np.array([o.brake_force for o in outputs]))
-        rec["assist_force"].append(np.array([o.assist for o in outputs]))
-        rec["feasible"].append(np.array([o.feasible for o in outputs], dtype=bool))
-
-    for i in range(n_steps + 1):
-        control_step = i % control_every == 0
-        if control_step:
-            s_now, dist, lateral = path_errors(path, state.q[:2], s_hint)
-            s_hint = s_now
-            observations = plant.observe(state)
+    report_every = max(1, sim.n_steps // 100)
+    while True:
+        if sim.control_due:
             # Each controller sees its own observation only (the distribution is real).
-            outputs = [c.step(observations[j]) for j, c in enumerate(controllers)]
-            commands = np.array([o.commands for o in outputs], dtype=float)
-            control_feasible.append(np.array([o.feasible for o in outputs], dtype=bool))
-            if s_now >= finish_s:
-                completed, finish_time = True, state.t
-        force = np.asarray(human.force(state.t, state.q[:3], state.v[:3]), dtype=float)
-        if i % record_every == 0 or completed or i == n_steps:
-            if not control_step:  # errors of this very instant, not of the last control step
-                s_now, dist, lateral = path_errors(path, state.q[:2], s_hint)
-            record(force)
-        if completed or i == n_steps:
+            sim.apply([c.step(o) for c, o in zip(controllers, sim.observations(), strict=True)])
+        i = sim.step_index
+        sim.advance()
+        if sim.done:
             break
-        state = plant.step(state, commands, force.reshape(1, 2))
         if progress is not None and i % report_every == 0:
-            progress(i / n_steps)
+            progress(i / sim.n_steps)
     if progress is not None:
         progress(1.0)
-
-    arrays = {key: np.asarray(val) for key, val in rec.items()}
-    arrays["feasible"] = arrays["feasible"].astype(bool)
-    cf = np.asarray(control_feasible, dtype=bool).reshape(-1, n)
-    length = path.length
-    n_points = max(200, math.ceil(length / _PATH_SAMPLE_SPACING) + 1)
-    path_points = np.asarray(path.point(np.linspace(0.0, length, n_points)), dtype=float)
-    metrics = compute_metrics(
-        t=arrays["t"],
-        position_error=arrays["position_error"],
-        orientation_error=arrays["orientation_error"],
-        human_force=arrays["human_force"],
-        assist_force=arrays["assist_force"],
-        kinetic_energy=arrays["kinetic_energy"],
-        human_work=arrays["human_work"],
-        dissipation=arrays["dissipation"],
-        brake_torques=arrays["brake_torques"],
-        wheel_speeds=arrays["wheel_speeds"],
-        control_feasible=cf,
-        completed=completed,
-        finish_time=finish_time,
-    )
-    from passivebot import __version__
-
-    return Result(
-        **arrays,
-        control_feasible=cf,
-        path_points=path_points,
-        attachments=np.array([r.attachment for r in scenario.robots], dtype=float),
-        max_brake_torque=np.array([r.layout.max_brake_torque for r in scenario.robots], dtype=float),
-        controller=name,
-        scenario=scenario.model_dump(mode="json"),
-        seed=scenario.seed,
-        version=__version__,
-        metrics=metrics,
-    )
+    return sim.finish()
 
 
 _RECORDED = (
