@@ -119,7 +119,8 @@ def render_frames(
     robots : sequence of OmniRobot, optional
         Robot layouts, for the drawn robot size; default :func:`robots_of` if it finds them.
     force_scale : float, optional
-        Arrow length per newton, m/N; default so that the largest force drawn is 0.6 m.
+        Arrow length per newton, m/N; default so that the 95th percentile of the forces drawn
+        is 0.6 m long.
     blit : bool
         Redraw only the moving artists (fast); False redraws the whole figure every frame.
     """
@@ -148,8 +149,10 @@ def render_frames(
     # Where the human's force acts, world frame, per sample (T, 2).
     handle_w = obj[:, :2] + np.einsum("tij,j->ti", rot2(obj[:, 2]), human_handle(result))
     if force_scale is None:
-        biggest = max(float(np.max(np.linalg.norm(a, axis=-1), initial=0.0)) for a in (fh, fv, fw))
-        force_scale = 0.6 / biggest if biggest > 0 else 1.0
+        # The 95th percentile, not the peak: a start-up transient must not shrink every arrow.
+        mags = np.concatenate([np.linalg.norm(a, axis=-1).ravel() for a in (fh, fv, fw)])
+        typical = float(np.percentile(mags, 95)) if mags.size else 0.0
+        force_scale = 0.6 / typical if typical > 0 else 1.0
     elif not (math.isfinite(force_scale) and force_scale > 0):
         raise ValueError(f"force_scale: must be a finite number > 0, got {force_scale!r}")
 
