@@ -630,6 +630,25 @@ def show(
     sys.stdout.write(scenario_to_yaml(load_with_overrides(name)))
 
 
+#: Modules that add commands to the app with ``register(app)``: the parts with optional
+#: dependencies (runtime, sweeps, benchmarks). A module whose extra is missing is skipped.
+COMMAND_MODULES: tuple[str, ...] = ("passivebot.runtime.cli", "passivebot.sweep_cli")
+
+
+def _register_optional_commands() -> None:
+    import importlib
+
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ImportError:
+            continue
+        module.register(app)
+
+
+_register_optional_commands()
+
+
 def main() -> None:
     """Entry point of the ``passivebot`` console script."""
     app(prog_name="passivebot")
