@@ -7,6 +7,11 @@ STAMP_TEST := $(VENV)/.stamp-test
 
 .PHONY: demo test test-slow lint bench clean
 
+# Tiny matrices: multithreaded BLAS only adds contention on small machines.
+export OPENBLAS_NUM_THREADS := 1
+export OMP_NUM_THREADS := 1
+export MKL_NUM_THREADS := 1
+
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
@@ -16,7 +21,7 @@ $(STAMP_CORE): pyproject.toml | $(BIN)/python
 	touch $@
 
 $(STAMP_TEST): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[test,video]"
+	$(BIN)/python -m pip install --quiet -e ".[test]"
 	touch $@ $(STAMP_CORE)
 
 demo: $(STAMP_CORE)
