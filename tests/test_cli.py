@@ -335,3 +335,38 @@ def test_demo_writes_both_arrangements_the_atlas_and_the_animation(tmp_path: Pat
     )
     assert iio.imread(video, index=None).shape[0] == 3
     assert main(["--out", str(out), "--controllers", "bogus"]) == 2
+
+
+class _RecordingBar:
+    """Stands in for the rich progress bar: records every update per task."""
+
+    def __init__(self) -> None:
+        self.updates: dict[int, list[float]] = {}
+
+    def add_task(self, description: str, total: float | None = None) -> int:
+        self.updates[len(self.updates)] = []
+        return len(self.updates) - 1
+
+    def update(self, task: int, completed: float) -> None:
+        self.updates[task].append(completed)
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_progress_is_reported_during_each_run(short_yaml: Path, monkeypatch: pytest.MonkeyPatch, jobs: int) -> None:
+    from contextlib import contextmanager
+
+    from passivebot.cli import run_batch
+
+    bar = _RecordingBar()
+
+    @contextmanager
+    def fake_progress(enabled: bool = True) -> Any:
+        yield bar
+
+    monkeypatch.setattr(cli, "_progress", fake_progress)
+    scen = load_scenario(short_yaml).with_overrides({"duration": 0.2})
+    run_batch([(scen, "free"), (scen, "distributed")], jobs=jobs)
+    for fractions in bar.updates.values():
+        assert fractions[-1] == 1.0
+        assert len({f for f in fractions if 0.0 < f < 1.0}) >= 3  # intermediate progress, not just the end
+        assert fractions == sorted(fractions)

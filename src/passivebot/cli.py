@@ -20,7 +20,7 @@ import multiprocessing
 import os
 import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, TypeVar
@@ -239,10 +239,11 @@ def _advance(bar: Progress, task: TaskID, fraction: float) -> None:
     bar.update(task, completed=fraction)
 
 
-def _simulate_one(scenario: Scenario, controller: str) -> Result:
+def _simulate_reporting(scenario: Scenario, controller: str, index: int, queue: Any) -> Result:
+    """Worker: one run, its progress fractions sent to the parent as ``(index, fraction)``."""
     from passivebot.sim import simulate
 
-    return simulate(scenario, controller)
+    return simulate(scenario, controller, progress=lambda f: queue.put((index, f)))
 
 
 def run_batch(runs: Sequence[tuple[Scenario, str]], *, jobs: int = 1, show_progress: bool = True) -> list[Result]:
@@ -253,9 +254,9 @@ def run_batch(runs: Sequence[tuple[Scenario, str]], *, jobs: int = 1, show_progr
     runs : sequence of (Scenario, str)
         Scenarios and registered controller names.
     jobs : int
-        Worker processes; 1 runs in this process (with a fine-grained progress bar), more run
-        the pairs in parallel (the bar then advances per finished run). Every run is seeded by
-        its scenario, so the results do not depend on ``jobs``.
+        Worker processes; 1 runs in this process, more run the pairs in parallel (the workers
+        report their progress through a queue). Every run is seeded by its scenario, so the
+        results do not depend on ``jobs``.
     show_progress : bool
         Draw a progress bar on stderr (when it is a terminal).
     """
@@ -272,12 +273,21 @@ def run_batch(runs: Sequence[tuple[Scenario, str]], *, jobs: int = 1, show_progr
         else:
             # forkserver, not fork: the progress bar's refresh thread must not be forked.
             ctx = multiprocessing.get_context("forkserver")
-            with ProcessPoolExecutor(max_workers=min(jobs, len(runs)), mp_context=ctx) as pool:
-                futures = {pool.submit(_simulate_one, scen, c): i for i, (scen, c) in enumerate(runs)}
-                for fut in as_completed(futures):
-                    i = futures[fut]
-                    results[i] = fut.result()
-                    bar.update(tasks[i], completed=1.0)
+            with (
+                ctx.Manager() as manager,
+                ProcessPoolExecutor(max_workers=min(jobs, len(runs)), mp_context=ctx) as pool,
+            ):
+                queue = manager.Queue()
+                futures = {pool.submit(_simulate_reporting, scen, c, i, queue): i for i, (scen, c) in enumerate(runs)}
+                pending = set(futures)
+                while pending:
+                    done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                    while not queue.empty():
+                        i, fraction = queue.get()
+                        bar.update(tasks[i], completed=fraction)
+                    for fut in done:
+                        results[futures[fut]] = fut.result()
+                        bar.update(tasks[futures[fut]], completed=1.0)
     return [results[i] for i in range(len(runs))]
 
 
