@@ -153,6 +153,36 @@ class Path(ABC):
         """True if :meth:`_nearest_on_scalar` is a fast closed form."""
         return False
 
+    # Scalar twins of the hooks, for one ``s`` already inside ``[0, length]``: a tracking query
+    # (one point per call, every plant step) then costs microseconds, not the tens of
+    # microseconds of small-array numpy calls. Lines and arcs override them with the same
+    # floating-point operations as their vectorised hooks (tests check bit-identical results);
+    # these defaults go through the vectorised hooks.
+    def _point1(self, s: float) -> tuple[float, float]:
+        q = self._point(np.array([s]))[0]
+        return float(q[0]), float(q[1])
+
+    def _tangent1(self, s: float) -> tuple[float, float]:
+        t = self._tangent(np.array([s]))[0]
+        return float(t[0]), float(t[1])
+
+    def _heading1(self, s: float) -> float:
+        return float(self._heading(np.array([s]))[0])
+
+    def _curvature1(self, s: float) -> float:
+        return float(self._curvature(np.array([s]))[0])
+
+    def _wrap1(self, s: float) -> tuple[float, float]:
+        """Scalar :meth:`_wrap` of a finite ``s``: (inside, laps)."""
+        L = self.length
+        if self.closed:
+            laps = float(math.floor(s / L))
+            inside = s - laps * L
+            if inside >= L:  # round-off: the start of the next lap
+                laps, inside = laps + 1.0, inside - L
+            return min(max(inside, 0.0), L), laps
+        return min(max(s, 0.0), L), 0.0
+
     @abstractmethod
     def _grid(self) -> FloatArray:
         """Sorted arc lengths, from 0 to ``length``, that include every joint and cut the path into
@@ -195,16 +225,27 @@ class Path(ABC):
         ndarray, shape (..., 2)
             World position, m.
         """
+        if type(s) is float or type(s) is np.float64:
+            if math.isfinite(s):
+                return np.array(self._point1(self._wrap1(s)[0]))
         inside, _, shape = self._wrap(s)
         return self._point(inside).reshape(*shape, 2)
 
     def tangent(self, s: ArrayLike) -> FloatArray:
         """Unit tangent (..., 2) at arc length ``s`` (...), in the direction of increasing ``s``."""
+        if type(s) is float or type(s) is np.float64:
+            if math.isfinite(s):
+                return np.array(self._tangent1(self._wrap1(s)[0]))
         inside, _, shape = self._wrap(s)
         return self._tangent(inside).reshape(*shape, 2)
 
     def heading(self, s: ArrayLike) -> FloatArray:
         """Tangent heading (...) in rad at ``s`` (...), continuous (unwrapped) along the path."""
+        if type(s) is float or type(s) is np.float64:
+            if math.isfinite(s):
+                inside1, laps1 = self._wrap1(s)
+                h1 = self._heading1(inside1)
+                return np.array(h1 + laps1 * self.turning if self.closed else h1)
         inside, laps, shape = self._wrap(s)
         h = self._heading(inside)
         if self.closed:
@@ -213,6 +254,9 @@ class Path(ABC):
 
     def curvature(self, s: ArrayLike) -> FloatArray:
         """Signed curvature (...) in 1/m at ``s`` (...); left turn > 0, 0 on straight pieces."""
+        if type(s) is float or type(s) is np.float64:
+            if math.isfinite(s):
+                return np.array(self._curvature1(self._wrap1(s)[0]))
         inside, _, shape = self._wrap(s)
         return self._curvature(inside).reshape(shape)
 
@@ -250,6 +294,16 @@ class Path(ABC):
         ndarray, shape (...)
             Arc length, m.
         """
+        if (
+            type(p) is np.ndarray
+            and p.shape == (2,)
+            and (type(s_hint) is float or type(s_hint) is np.float64)
+            and window is None
+            and self._scalar_ok
+        ):
+            px, py, hint1 = float(p[0]), float(p[1]), float(s_hint)
+            if math.isfinite(px) and math.isfinite(py) and math.isfinite(hint1):
+                return np.array(self._nearest_near1(px, py, hint1, DEFAULT_WINDOW))
         P = check_array("p", p, last=(2,))
         shape = P.shape[:-1]
         flat = P.reshape(-1, 2)
@@ -285,6 +339,68 @@ class Path(ABC):
             grid = np.concatenate([grid[:-1] + k * L for k in range(k0, k1 + 1)])
         inner = grid[(grid > lo) & (grid < hi)]
         return np.concatenate([[lo], inner, [hi]])
+
+    @property
+    def _scalar_ok(self) -> bool:
+        # Cached: a composite path asks every piece.
+        ok: bool | None = getattr(self, "_scalar_ok_cache", None)
+        if ok is None:
+            ok = self._has_scalar
+            self._scalar_ok_cache = ok
+        return ok
+
+    def _nearest_near1(self, px: float, py: float, hint: float, w: float) -> float:
+        """:meth:`_nearest_near` for one point in plain floats (same operations, same result)."""
+        L = self.length
+        closed = self.closed
+        if closed:
+            w = min(w, 0.5 * L)
+            lo, hi = hint - w, hint + w
+        else:
+            hint = min(max(hint, 0.0), L)
+            lo, hi = max(0.0, hint - w), min(L, hint + w)
+        grid: list[float] | None = getattr(self, "_grid_list_cache", None)
+        if grid is None:
+            grid = self._cached_grid().tolist()
+            self._grid_list_cache = grid
+        if closed:
+            k0, k1 = math.floor(lo / L), math.floor(hi / L)
+            grid = [g + k * L for k in range(k0, k1 + 1) for g in grid[:-1]]
+        nodes = [lo, *(g for g in grid if lo < g < hi), hi]
+        eps = 1e-12 * max(1.0, L)
+        m = len(nodes) - 1
+        s_c: list[float] = []
+        d2: list[float] = []
+        at_lo: list[bool] = []
+        at_hi: list[bool] = []
+        for c in range(m):
+            c_lo, c_hi = nodes[c], nodes[c + 1]
+            lap = math.floor(0.5 * (c_lo + c_hi) / L) * L if closed else 0.0
+            s, d = self._nearest_on_scalar(px, py, min(max(c_lo - lap, 0.0), L), min(max(c_hi - lap, 0.0), L))
+            s += lap
+            s_c.append(s)
+            d2.append(d)
+            at_lo.append(s <= c_lo + eps)
+            at_hi.append(s >= c_hi - eps)
+        best: tuple[float, float] | None = None
+        best_s = 0.0
+        for c in range(m):
+            is_min = (
+                (not at_lo[c] and not at_hi[c])
+                or (c < m - 1 and at_hi[c] and at_lo[c + 1])
+                or (c == 0 and at_lo[c])
+                or (c == m - 1 and at_hi[c])
+            )
+            if not is_min:
+                continue
+            # np.round(x, 12) exactly: rint(x * 1e12) / 1e12 (Python's round is half-even too).
+            key = (round(abs(s_c[c] - hint) * 1e12) / 1e12, d2[c])
+            if best is None or key < best:
+                best, best_s = key, s_c[c]
+        if best is None:  # cannot happen for a continuous distance; stay safe
+            keys = [(round(abs(s_c[c] - hint) * 1e12) / 1e12, d2[c]) for c in range(m)]
+            best_s = s_c[min(range(m), key=keys.__getitem__)]
+        return best_s
 
     def _nearest_near(self, p: FloatArray, hint: float, w: float) -> float:
         L = self.length
@@ -404,6 +520,18 @@ class Line(Path):
     def _curvature(self, s: FloatArray) -> FloatArray:
         return np.zeros(s.size)
 
+    def _point1(self, s: float) -> tuple[float, float]:
+        return self._ax + s * self._tx, self._ay + s * self._ty
+
+    def _tangent1(self, s: float) -> tuple[float, float]:
+        return self._tx, self._ty
+
+    def _heading1(self, s: float) -> float:
+        return math.atan2(self._t[1], self._t[0])
+
+    def _curvature1(self, s: float) -> float:
+        return 0.0
+
     def _nearest_on(self, p: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
         # The squared distance is convex in s: the clamped projection is the minimiser.
         return np.clip((p - self._a) @ self._t, lo, hi)
@@ -489,6 +617,21 @@ class Arc(Path):
 
     def _curvature(self, s: FloatArray) -> FloatArray:
         return np.full(s.size, self._sign / self._r)
+
+    # math.cos/sin agree bit for bit with numpy's here (tests/test_fast.py checks it).
+    def _point1(self, s: float) -> tuple[float, float]:
+        phi = self._a0 + self._sign * s / self._r
+        return float(self._c[0]) + self._r * math.cos(phi), float(self._c[1]) + self._r * math.sin(phi)
+
+    def _tangent1(self, s: float) -> tuple[float, float]:
+        phi = self._a0 + self._sign * s / self._r
+        return self._sign * -math.sin(phi), self._sign * math.cos(phi)
+
+    def _heading1(self, s: float) -> float:
+        return self._a0 + self._sign * s / self._r + self._sign * 0.5 * math.pi
+
+    def _curvature1(self, s: float) -> float:
+        return self._sign / self._r
 
     def _nearest_on(self, p: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
         # On the full circle the squared distance falls monotonically (both ways) towards the
@@ -838,6 +981,29 @@ class CompositePath(Path):
 
     def _curvature(self, s: FloatArray) -> FloatArray:
         return self._dispatch(s, "_curvature", 1)
+
+    def _piece1(self, s: float) -> tuple[Path, float, int]:
+        # As _index/_dispatch: a joint belongs to the piece that starts there.
+        off = self._offsets_list
+        i = bisect.bisect_right(off, s, 1, len(off) - 1) - 1
+        seg = self._segs[i]
+        return seg, min(max(s - off[i], 0.0), seg.length), i
+
+    def _point1(self, s: float) -> tuple[float, float]:
+        seg, local, _ = self._piece1(s)
+        return seg._point1(local)
+
+    def _tangent1(self, s: float) -> tuple[float, float]:
+        seg, local, _ = self._piece1(s)
+        return seg._tangent1(local)
+
+    def _heading1(self, s: float) -> float:
+        seg, local, i = self._piece1(s)
+        return seg._heading1(local) + float(self._shift[i])
+
+    def _curvature1(self, s: float) -> float:
+        seg, local, _ = self._piece1(s)
+        return seg._curvature1(local)
 
     def _nearest_on(self, p: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
         best_s = np.minimum(np.maximum(lo, 0.0), self._L)
