@@ -7,6 +7,8 @@ translated to robot ``k`` (its axes turn with the object heading ``theta_o``), s
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -16,6 +18,10 @@ from passivebot.kinematics import body_from_world, world_from_body
 __all__ = ["as_gain", "object_frame", "virtual_force", "world_frame"]
 
 FloatArray = NDArray[np.float64]
+
+# The read-only gains as_gain returned (by id): a controller passes its plan's gains at every
+# step, and re-checking them (an eigenvalue problem) cost a third of the PD law.
+_VALIDATED: weakref.WeakValueDictionary[int, FloatArray] = weakref.WeakValueDictionary()
 
 
 def as_gain(name: str, value: ArrayLike) -> FloatArray:
@@ -34,6 +40,8 @@ def as_gain(name: str, value: ArrayLike) -> FloatArray:
         If the value is not finite, not a scalar or (2, 2) matrix, or has a negative
         eigenvalue in its symmetric part (the law would push away from the path).
     """
+    if type(value) is np.ndarray and _VALIDATED.get(id(value)) is value and not value.flags.writeable:
+        return value
     given = check_array(name, value)
     arr = given
     if arr.ndim == 0:
@@ -45,6 +53,7 @@ def as_gain(name: str, value: ArrayLike) -> FloatArray:
         raise ValueError(f"{name}: must be positive semi-definite, got {given.tolist()!r}")
     out = np.array(arr, dtype=float)
     out.setflags(write=False)
+    _VALIDATED[id(out)] = out
     return out
 
 
