@@ -192,6 +192,21 @@ def test_scalar_closed_forms_agree_with_the_vectorised_search(name: str) -> None
         assert float(np.sum((path.point(s) - pts[i]) ** 2)) == pytest.approx(d2, abs=1e-12)
 
 
+@pytest.mark.parametrize("name", list(all_paths()))
+def test_scalar_twins_are_bit_identical_to_the_array_path(name: str) -> None:
+    # A float s (or an ndarray point with a float hint) takes plain-float shortcuts; they must
+    # give exactly what the array code gives.
+    path = all_paths()[name]
+    rng = np.random.default_rng(8)
+    for s in [0.0, path.length, *rng.uniform(-1.0, 2.5 * path.length, 40).tolist()]:
+        for f in (path.point, path.tangent, path.heading, path.curvature):
+            np.testing.assert_array_equal(f(float(s)), f(np.array([s]))[0])
+    for _ in range(40):
+        p = rng.uniform(-2.0, 5.0, 2)
+        hint = float(rng.uniform(0.0, path.length))
+        assert float(path.nearest(p, hint)) == float(path.nearest(p[None, :], np.array([hint]))[0])
+
+
 def test_hint_keeps_tracking_where_the_global_nearest_jumps() -> None:
     # A hairpin: two long legs 0.4 m apart.
     path = from_waypoints([[0, 0], [3, 0], [3, 0.4], [0, 0.4]], corner_radius=0.2)
