@@ -55,7 +55,9 @@ class DaqpAllocator:
         return np.asarray(x)
 
 
-def run(n_single: int = 1000, n_batch: int = 100_000) -> dict[str, float]:
+def run(n_single: int = 1000, n_batch: int = 100_000, *, tiny: bool = False) -> dict[str, float]:
+    if tiny:
+        n_single, n_batch = 50, 2000
     robot, w, fv = problems(n_single)
     lo, hi = torque_bounds(robot, w)
     ref = DaqpAllocator(robot)

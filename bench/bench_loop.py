@@ -1,0 +1,145 @@
+"""Closed-loop cost: one step against MuJoCo, scaling with n, the paper run end to end, memory.
+
+* ``step_ratio_vs_mujoco``: one closed-loop step (the human's force, every robot's controller,
+  the plant step) at n = 2 over ``mujoco.mj_step`` on a MuJoCo model with the same degrees of
+  freedom (object x, y, yaw and one free yaw joint per robot) and joint friction losses
+  (``frictionloss``), both in CPU time per step.
+* ``scaling_exponent``: slope of log(closed-loop step cost) against log(n), n = 2 … 64.
+* ``realtime_factor_paper``: simulated seconds per wall second of ``simulate(paper)``,
+  recording at 100 Hz (its built-in rate).
+* ``peak_rss_mb_1h``: peak resident memory of a run on the closed loop path (which never
+  finishes early) recorded at 100 Hz, measured in fresh processes at two durations and
+  extrapolated linearly to one simulated hour (a real hour is ~an hour of CPU; the recorder's
+  memory is linear in the number of samples).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from common import best_time, scenario_with_robots
+
+_MJ_XML = """
+<mujoco>
+  <option timestep="{dt}" gravity="0 0 0" integrator="implicitfast"/>
+  <worldbody>
+    <body name="object">
+      <joint name="x" type="slide" axis="1 0 0" frictionloss="0.5" damping="0.1"/>
+      <joint name="y" type="slide" axis="0 1 0" frictionloss="0.5" damping="0.1"/>
+      <joint name="yaw" type="hinge" axis="0 0 1" frictionloss="0.2" damping="0.05"/>
+      <geom type="box" size="0.6 0.3 0.05" mass="20" contype="0" conaffinity="0"/>
+      {robots}
+    </body>
+  </worldbody>
+</mujoco>
+"""
+_MJ_ROBOT = """<body pos="{x} {y} 0"><joint type="hinge" axis="0 0 1" frictionloss="0.1" damping="0.02"/>
+        <geom type="cylinder" size="0.2 0.05" mass="10" contype="0" conaffinity="0"/></body>"""
+
+
+def mujoco_step_seconds(n: int, steps: int, repeat: int, dt: float = 1e-3) -> float:
+    """CPU seconds of one ``mj_step`` on the n-robot model (a pushed object, free robot yaws)."""
+    import mujoco
+
+    robots = "\n      ".join(
+        _MJ_ROBOT.format(x=0.5 * math.cos(2 * math.pi * i / n), y=0.25 * math.sin(2 * math.pi * i / n))
+        for i in range(n)
+    )
+    model = mujoco.MjModel.from_xml_string(_MJ_XML.format(dt=dt, robots=robots))
+    if model.nv != n + 3:
+        raise RuntimeError(f"MuJoCo model has {model.nv} DOF, expected {n + 3}")
+    data = mujoco.MjData(model)
+    body = model.body("object").id
+
+    def run() -> None:
+        mujoco.mj_resetData(model, data)
+        for i in range(steps):
+            data.xfrc_applied[body, 0] = 30.0 * (1.0 + math.sin(2e-3 * i))  # a pushing human
+            mujoco.mj_step(model, data)
+
+    return best_time(run, repeat, clock=time.process_time) / steps
+
+
+def loop_step_seconds(n: int, steps: int, repeat: int, controller: str = "distributed") -> float:
+    """CPU seconds of one closed-loop step: human force, every controller, plant step."""
+    from passivebot.control import make_controller
+    from passivebot.sim import Simulation
+
+    sim = Simulation(scenario_with_robots(n, duration=60.0), controller)
+    plant, human = sim.plant, sim.human
+    state0 = sim.state
+
+    def run() -> None:
+        ctrls = [make_controller(controller, sim.plan, j) for j in range(n)]
+        for c in ctrls:
+            c.reset()
+        state = state0
+        for _ in range(steps):
+            outs = [c.step(o) for c, o in zip(ctrls, plant.observe(state), strict=True)]
+            cmd = np.array([o.commands for o in outs])
+            force = human.force(state.t, state.q[:3], state.v[:3])
+            state = plant.step(state, cmd, np.asarray(force, dtype=float).reshape(1, 2))
+
+    return best_time(run, repeat, clock=time.process_time) / steps
+
+
+def realtime_factor(duration: float | None) -> float:
+    """Simulated seconds per wall second of ``simulate(paper)`` (full duration unless given)."""
+    from passivebot.scenario import load_scenario
+    from passivebot.sim import simulate
+
+    sc = load_scenario("paper")
+    if duration is not None:
+        sc = sc.with_overrides({"duration": duration})
+    t0 = time.perf_counter()
+    res = simulate(sc)
+    wall = time.perf_counter() - t0
+    return float(res.t[-1] - res.t[0]) / wall
+
+
+_RSS_CHILD = """
+import json, os, resource, sys
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+from passivebot.scenario import load_scenario
+from passivebot.sim import simulate
+sc = load_scenario("paper").with_overrides({"path": {"kind": "loop"}, "duration": float(sys.argv[1])})
+res = simulate(sc)
+print(json.dumps({"t": float(res.t[-1]), "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def peak_rss_mb(duration: float) -> tuple[float, float]:
+    """(simulated seconds, peak RSS in MB) of a fresh process running ``duration`` s on the loop path."""
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", _RSS_CHILD, str(duration)], capture_output=True, text=True,
+                         env=env, check=True)
+    d = json.loads(out.stdout.strip().splitlines()[-1])
+    return float(d["t"]), float(d["rss_mb"])
+
+
+def run(tiny: bool = False) -> dict[str, float]:
+    steps, repeat = (20, 1) if tiny else (1000, 3)
+    out: dict[str, float] = {}
+    t_loop = loop_step_seconds(2, steps, repeat)
+    t_mj = mujoco_step_seconds(2, 20 * steps, repeat)
+    out["closed_loop_step_us_n2"] = t_loop * 1e6
+    out["mujoco_step_us_n2"] = t_mj * 1e6
+    out["step_ratio_vs_mujoco"] = t_loop / t_mj
+    ns = (2, 4, 8) if tiny else (2, 4, 8, 16, 32, 64)
+    costs = [loop_step_seconds(n, max(10, steps // 5), repeat) for n in ns]
+    for n, c in zip(ns, costs, strict=True):
+        out[f"closed_loop_step_us_n{n}"] = c * 1e6
+    out["scaling_exponent"] = float(np.polyfit(np.log(ns), np.log(costs), 1)[0])
+    out["realtime_factor_paper"] = realtime_factor(0.2 if tiny else None)
+    d1, d2 = (0.2, 0.6) if tiny else (20.0, 60.0)
+    (t1, r1), (t2, r2) = peak_rss_mb(d1), peak_rss_mb(d2)
+    out["peak_rss_mb_short"] = r2
+    out["peak_rss_mb_1h"] = r1 + max(0.0, (r2 - r1) / (t2 - t1)) * (3600.0 - t1)
+    return out
