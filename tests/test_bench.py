@@ -1,0 +1,66 @@
+"""Smoke test of the benchmark suite at tiny sizes: every JSON key, finite positive ratios."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from passivebot.cli import app
+
+ROOT = Path(__file__).resolve().parents[1]
+KEYS = {
+    "allocation_speedup_vs_daqp",
+    "allocation_batch_speedup_vs_daqp",
+    "allocation_max_error",
+    "control_step_fraction_of_period",
+    "control_step_fraction_of_period_n16",
+    "step_ratio_vs_mujoco",
+    "realtime_factor_paper",
+    "scaling_exponent",
+    "sweep_parallel_efficiency",
+    "peak_rss_mb_1h",
+}
+
+
+@pytest.fixture(scope="module")
+def figures() -> dict[str, float]:
+    pytest.importorskip("daqp")
+    pytest.importorskip("mujoco")
+    res = CliRunner().invoke(app, ["bench", "--json", "--tiny"])
+    assert res.exit_code == 0, res.output
+    out: dict[str, float] = json.loads(res.stdout)
+    return out
+
+
+def test_every_figure_of_the_issue_is_reported(figures: dict[str, float]) -> None:
+    assert KEYS <= set(figures)
+
+
+def test_figures_are_positive_and_finite(figures: dict[str, float]) -> None:
+    for key in KEYS - {"allocation_max_error", "scaling_exponent"}:
+        assert math.isfinite(figures[key]) and figures[key] > 0, key
+    assert math.isfinite(figures["scaling_exponent"])  # a slope; its sign is not fixed at tiny sizes
+
+
+def test_allocation_agrees_with_daqp(figures: dict[str, float]) -> None:
+    assert 0.0 <= figures["allocation_max_error"] <= 1e-9
+
+
+def test_report_table_marks_targets() -> None:
+    sys.path.insert(0, str(ROOT))
+    from bench.__main__ import format_report, met
+
+    assert met("realtime_factor_paper", 1000.0) is True and met("realtime_factor_paper", 999.0) is False
+    assert met("peak_rss_mb_1h", 300.0) is True and met("peak_rss_mb_1h", 301.0) is False
+    assert met("mujoco_step_us_n2", 1.0) is None
+    report = {"machine": {"cpu": "cpu X", "cores": 2, "platform": "p", "versions": {"numpy": "1"}}, "tiny": False,
+              "figures": {"scaling_exponent": 1.5, "extra": 2.0}}
+    lines = format_report(report).splitlines()
+    assert lines[0] == "machine: cpu X, 2 cores, p" and lines[1] == "versions: numpy 1"
+    assert lines[3].split() == ["scaling_exponent", "1.5", "<=", "1.2", "NO"]
+    assert lines[4].split() == ["extra", "2"]
