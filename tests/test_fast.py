@@ -1,0 +1,89 @@
+"""Fast paths give the same results as the general code they shortcut (bit for bit)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from passivebot import path as P
+from passivebot.control.virtual import as_gain
+
+PATHS = {
+    "paper": P.paper_path(),
+    "slalom": P.slalom_path(),
+    "rounded": P.from_waypoints([(0, 0), (2, 0), (2, 2), (0, 2.5)], corner_radius=0.5),
+    "closed": P.CompositePath(
+        [P.Line((0, 0), (1, 0)), P.Arc((1, 1), 1, -math.pi / 2, math.pi), P.Line((1, 2), (0, 2)),
+         P.Arc((0, 1), 1, math.pi / 2, math.pi)],
+        closed=True,
+    ),
+    "circle": P.Arc((0.5, -0.2), 1.3, 0.4, -2 * math.pi),
+    "line": P.Line((0, 0), (1, 2)),
+    "spline": P.Spline([(0, 0), (1, 0.5), (2, 0), (3, 1)]),  # no scalar twins: the generic default
+}
+
+
+@pytest.mark.parametrize("name", sorted(PATHS))
+def test_scalar_queries_equal_the_vectorised_ones(name: str) -> None:
+    path = PATHS[name]
+    rng = np.random.default_rng(3)
+    L = path.length
+    span = 3 * L if path.closed else 0.5
+    s = np.concatenate([rng.uniform(-span, L + span, 400), [0.0, L, -0.0]])
+    if isinstance(path, P.CompositePath):
+        s = np.concatenate([s, path.offsets, np.nextafter(path.offsets, -1), np.nextafter(path.offsets, 9)])
+    for fn in ("point", "tangent", "heading", "curvature"):
+        vec = getattr(path, fn)(s)
+        for i, si in enumerate(s.tolist()):
+            one = getattr(path, fn)(si)
+            # What the general code gives for this one value (a 1-element array) ...
+            ref = getattr(path, fn)(np.array([si]))[0]
+            assert one.shape == ref.shape and np.array_equal(one, ref), (fn, si)
+            assert np.array_equal(getattr(path, fn)(np.float64(si)), one)
+            # ... and, for closed forms, for the whole batch (a spline's Newton inversion of
+            # s(u) stops on the batch's worst error, so its batches differ at 1e-13).
+            if name != "spline":
+                assert np.array_equal(one, vec[i]), (fn, si)
+
+
+@pytest.mark.parametrize("name", sorted(set(PATHS) - {"spline"}))
+def test_hinted_nearest_equals_the_array_search(name: str) -> None:
+    path = PATHS[name]
+    rng = np.random.default_rng(5)
+    L = path.length
+    pts = path.point(rng.uniform(0, L, 400)) + rng.normal(0, 0.4, (400, 2))
+    hints = rng.uniform(-2 * L, 2 * L, 400) if path.closed else rng.uniform(-0.3, L + 0.3, 400)
+    for p, h in zip(pts, hints, strict=True):
+        fast = path.nearest(p, float(h))
+        slow = path.nearest(p[None, :], np.array([h]))[0]  # a batch: the general search
+        assert fast.shape == () and float(fast) == float(slow), (p, h)
+
+
+def test_nearest_fast_path_still_validates() -> None:
+    path = PATHS["paper"]
+    with pytest.raises(ValueError, match="p: must be finite"):
+        path.nearest(np.array([np.nan, 0.0]), 0.5)
+    with pytest.raises(ValueError, match="s: must be finite"):
+        path.point(float("inf"))
+
+
+def test_math_trig_matches_numpy_here() -> None:
+    # The arc twins use math.cos/sin where the vectorised hooks use numpy's: equal on this
+    # platform (if a platform's libm differs, this test says so before the path tests do).
+    x = np.random.default_rng(0).uniform(-20, 20, 20000)
+    assert np.array_equal(np.cos(x), [math.cos(v) for v in x.tolist()])
+    assert np.array_equal(np.sin(x), [math.sin(v) for v in x.tolist()])
+
+
+def test_validated_gain_is_reused_and_a_writeable_copy_is_checked_again() -> None:
+    g = as_gain("kp", [[2.0, 0.5], [0.5, 1.0]])
+    assert as_gain("kp", g) is g
+    assert np.array_equal(as_gain("kp", g.copy()), g)
+    bad = np.array([[1.0, 0.0], [0.0, -1.0]])
+    with pytest.raises(ValueError, match=r"kp: must be positive semi-definite, got \[\[1.0, 0.0\], \[0.0, -1.0\]\]"):
+        as_gain("kp", bad)
+    bad.setflags(write=False)  # read-only but never validated: still refused
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        as_gain("kp", bad)
