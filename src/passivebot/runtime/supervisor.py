@@ -164,6 +164,12 @@ class Supervisor:
         if self.mode not in MODES:
             raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {self.mode!r}")
         parse_faults(self.faults).check_robots(len(self.scenario.robots))
+        if self.watchdog.timeout < self.scenario.control_period:
+            # A shorter timeout would trip between two commands that are on time.
+            raise ValueError(
+                f"watchdog.timeout: must be >= the control period {self.scenario.control_period:g} s, "
+                f"got {self.watchdog.timeout!r}"
+            )
         self.events: list[SupervisorEvent] = []
         self.statuses: dict[int, StatusMsg] = {}
         self.pids: dict[str, list[int]] = {}

@@ -40,7 +40,6 @@ command (:attr:`Watchdog.bound`).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -192,7 +191,8 @@ class Watchdog:
         # taken at once (a start is not a recovery, so the lockstep run equals simulate()).
         self.is_safe = [False] * n
         self._streak = [0] * n
-        self._last_ok: list[float] = [-math.inf] * n
+        # The timeout runs from the start of the run, so a robot still starting up is not a trip.
+        self._last_ok: list[float] = [0.0] * n
         self._held: list[ControlOutput | None] = [None] * n
         self._last_step = [-1] * n
         self.events: list[WatchdogEvent] = []

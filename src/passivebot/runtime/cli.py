@@ -1,0 +1,129 @@
+"""``passivebot runtime``: run a scenario with one process per robot (registered by the CLI hook).
+
+Output discipline is that of :mod:`passivebot.cli`: the metrics table (or ``--json``) on stdout,
+supervisor events and notes on stderr; a bad ``--fault`` spec, scenario or controller exits
+with status 2 and one ``error:`` line.
+"""
+
+# No ``from __future__ import annotations``: typer reads these annotations at registration.
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+__all__ = ["register", "runtime_command"]
+
+
+def runtime_command(
+    scenario: Annotated[str, typer.Argument(metavar="SCENARIO", help="A built-in scenario name or a YAML file.")],
+    controller: Annotated[
+        str | None,
+        typer.Option("--controller", "-c", metavar="NAME", help="Controller name (default: the scenario's)."),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out", "-o", metavar="DIR", help="Write result/, metrics.json, runtime.json and the node logs here."
+        ),
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print only {controller: metrics} as JSON (compare's keys + runtime_*).")
+    ] = False,
+    fault: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--fault",
+            metavar="SPEC",
+            help="Inject a fault: loss:0.2, delay:5ms, jitter:2ms, kill:R@T, restart:R@T, nan:R@T. Repeatable.",
+        ),
+    ] = None,
+    mode: Annotated[
+        str, typer.Option("--mode", metavar="MODE", help="lockstep (default; equals 'run') or free (wall clock).")
+    ] = "lockstep",
+    mcap: Annotated[
+        Path | None, typer.Option("--mcap", metavar="FILE", help="The plant also writes an MCAP log (extra 'log').")
+    ] = None,
+    deadline: Annotated[
+        float, typer.Option("--deadline", metavar="S", help="Lockstep: longest wait for one step's commands, s.")
+    ] = 1.0,
+    duration: Annotated[
+        float | None, typer.Option("--duration", "-d", metavar="S", help="Override the scenario's duration, s.")
+    ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", metavar="KEY=VALUE", help="Override a scenario value (YAML value). Repeatable."),
+    ] = None,
+) -> None:
+    """Run a scenario with each robot's controller in its own process (Zenoh on 127.0.0.1)."""
+    from passivebot import cli as core
+    from passivebot.runtime.config import MODES, Mode
+    from passivebot.runtime.faults import FaultSpecError, parse_faults
+
+    specs = list(fault or [])
+    try:
+        plan = parse_faults(specs)
+    except FaultSpecError as exc:
+        raise core.CliError(str(exc)) from None
+    if mode not in MODES:
+        raise core.CliError(f"--mode: must be one of {', '.join(MODES)}, got {mode!r}")
+    if controller is not None:
+        core.parse_controllers(controller)
+    if out is not None and out.exists() and not out.is_dir():
+        raise core.CliError(f"--out: {out} exists and is not a directory")
+    scen = core.load_with_overrides(scenario, duration, set_)
+    try:
+        plan.check_robots(len(scen.robots))
+    except FaultSpecError as exc:
+        raise core.CliError(str(exc)) from None
+    try:
+        import zenoh  # noqa: F401  (checked here for a clear message)
+    except ImportError:
+        raise core.CliError("runtime: needs eclipse-zenoh (pip install 'passivebot[runtime]')") from None
+
+    from passivebot.runtime.supervisor import SupervisorEvent, run_runtime, runtime_metrics
+
+    def report(e: SupervisorEvent) -> None:
+        if e.kind in ("died", "killed", "restarted"):
+            sys.stderr.write(f"runtime: {e.process} {e.kind} (pid {e.pid}) {e.detail}\n")
+
+    name = controller or scen.controller.name
+    mode_: Mode = "free" if mode == "free" else "lockstep"
+    workdir = None if out is None else out / "processes"
+    run = run_runtime(
+        scen,
+        name,
+        mode=mode_,
+        faults=specs,
+        workdir=workdir,
+        mcap=mcap,
+        deadline=deadline,
+        on_event=report,
+    )
+    metrics = {name: runtime_metrics(run)}
+    if as_json:
+        sys.stdout.write(core.metrics_json(metrics) + "\n")
+    else:
+        core.stdout_console().print(core.metrics_table(metrics, title=f"{scen.name} — {name} (runtime, {mode})"))
+    if out is not None:
+        run.result.save(out / "result", overwrite=(out / "result" / "COMPLETE").exists())
+        (out / "metrics.json").write_text(core.metrics_json(metrics) + "\n", encoding="utf-8")
+        report_doc: dict[str, Any] = {
+            "stats": run.stats,
+            "events": [e.__dict__ for e in run.events],
+            "pids": run.pids,
+            "statuses": {str(pid): {**st.__dict__} for pid, st in run.statuses.items()},
+        }
+        (out / "runtime.json").write_text(json.dumps(report_doc, indent=1, default=list), encoding="utf-8")
+        sys.stderr.write(f"wrote {out}\n")
+    if mcap is not None:
+        sys.stderr.write(f"wrote {mcap}\n")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``runtime`` command to the ``passivebot`` app (called by the CLI's hook)."""
+    from passivebot.cli import _handle_errors
+
+    app.command("runtime")(_handle_errors(runtime_command))
