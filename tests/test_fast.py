@@ -87,3 +87,27 @@ def test_validated_gain_is_reused_and_a_writeable_copy_is_checked_again() -> Non
     bad.setflags(write=False)  # read-only but never validated: still refused
     with pytest.raises(ValueError, match="positive semi-definite"):
         as_gain("kp", bad)
+
+
+def _stacked(theta: object, v: object, sign: float) -> np.ndarray:
+    # The original stacked form of R(theta) v and R(theta)^T v.
+    th = np.asarray(theta, dtype=float)
+    w = np.asarray(v, dtype=float)
+    c, s = np.cos(th), sign * np.sin(th)
+    return np.stack([c * w[..., 0] - s * w[..., 1], s * w[..., 0] + c * w[..., 1]], axis=-1)
+
+
+def test_rotations_equal_the_stacked_form() -> None:
+    from passivebot.kinematics import body_from_world, world_from_body
+
+    rng = np.random.default_rng(2)
+    for _ in range(300):
+        th = float(rng.uniform(-10, 10))
+        for args in ((th, rng.normal(size=2)), (np.float64(th), rng.normal(size=2)), (th, rng.normal(size=(3, 2))),
+                     (rng.normal(size=3), rng.normal(size=(3, 2))), (th, [0.5, -2.0]),
+                     (rng.normal(size=(4, 1)), rng.normal(size=(3, 2)))):
+            for fn, sign in ((world_from_body, 1.0), (body_from_world, -1.0)):
+                got, want = fn(*args), _stacked(*args, sign)
+                assert got.shape == want.shape and np.array_equal(got, want)
+    with np.errstate(invalid="ignore"):
+        assert np.isnan(world_from_body(float("inf"), np.ones(2))).all()  # numpy's answer, not math's error

@@ -60,20 +60,43 @@ def rot2(theta: ArrayLike) -> FloatArray:
     return np.stack([np.stack([c, -s], axis=-1), np.stack([s, c], axis=-1)], axis=-2)
 
 
+def _scalar_angle(theta: Any) -> bool:
+    # A finite plain angle: the controllers rotate one vector per call at every control step,
+    # where math.cos/sin on floats cost a fraction of numpy's small-array calls (same values:
+    # tests/test_fast.py checks math against numpy bit for bit).
+    return (type(theta) is float or type(theta) is np.float64) and math.isfinite(theta)
+
+
+def _rotate(theta: ArrayLike, vec: ArrayLike, sign: float) -> FloatArray:
+    """``R(sign theta) v`` for v (..., 2): the same products and sums as the stacked form."""
+    v = np.asarray(vec, dtype=float)
+    if _scalar_angle(theta) and v.shape == (2,):
+        c, s = math.cos(theta), math.sin(theta)  # type: ignore[arg-type]
+        x, y = float(v[0]), float(v[1])
+        if sign > 0:
+            return np.array([c * x - s * y, s * x + c * y])
+        return np.array([c * x + s * y, -s * x + c * y])
+    th = np.asarray(theta, dtype=float)
+    ca, sa = np.cos(th), np.sin(th)
+    vx, vy = v[..., 0], v[..., 1]
+    if sign > 0:
+        first, second = ca * vx - sa * vy, sa * vx + ca * vy
+    else:
+        first, second = ca * vx + sa * vy, -sa * vx + ca * vy
+    out = np.empty((*first.shape, 2))
+    out[..., 0] = first
+    out[..., 1] = second
+    return out
+
+
 def world_from_body(theta: ArrayLike, vec_body: ArrayLike) -> FloatArray:
     """Rotate a body-frame vector (..., 2) into the world frame: ``R(theta) v``."""
-    th = np.asarray(theta, dtype=float)
-    v = np.asarray(vec_body, dtype=float)
-    c, s = np.cos(th), np.sin(th)
-    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
+    return _rotate(theta, vec_body, 1.0)
 
 
 def body_from_world(theta: ArrayLike, vec_world: ArrayLike) -> FloatArray:
     """Rotate a world-frame vector (..., 2) into the body frame: ``R(theta)^T v`` (eq. 17)."""
-    th = np.asarray(theta, dtype=float)
-    v = np.asarray(vec_world, dtype=float)
-    c, s = np.cos(th), np.sin(th)
-    return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
+    return _rotate(theta, vec_world, -1.0)
 
 
 def _per_wheel(name: str, value: Any, k: int) -> tuple[float, ...]:
