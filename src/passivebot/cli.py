@@ -466,6 +466,9 @@ def run(
     duration: DurationOpt = None,
     set_: SetOpt = None,
     formats: FormatsOpt = "png,svg",
+    mcap: Annotated[
+        Path | None, typer.Option("--mcap", metavar="FILE", help="Also write the run as an MCAP log (extra 'log').")
+    ] = None,
 ) -> None:
     """Simulate one scenario with one controller and print its metrics."""
     fmts = parse_formats(formats)
@@ -479,6 +482,10 @@ def run(
     if out is not None:
         write_outputs({name: result}, out, single=True, formats=fmts)
         _note(f"wrote {out}")
+    if mcap is not None:
+        from passivebot.runtime.mcap_log import write_mcap
+
+        _note(f"wrote {write_mcap(mcap, result)}")
 
 
 @app.command()
