@@ -111,3 +111,64 @@ def test_rotations_equal_the_stacked_form() -> None:
                 assert got.shape == want.shape and np.array_equal(got, want)
     with np.errstate(invalid="ignore"):
         assert np.isnan(world_from_body(float("inf"), np.ones(2))).all()  # numpy's answer, not math's error
+
+
+# ------------------------------------------------------------------ compiled plant kernel
+def _model(n: int, damped: bool) -> object:
+    from passivebot.plant import Plant, PlantParams, RobotParams
+
+    ang = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    robot = RobotParams(rolling_resistance=0.02, joint_friction=0.3) if damped else RobotParams()
+    params = PlantParams(robots=tuple(robot for _ in range(n)),
+                         attachments=tuple((0.9 * math.cos(a), 0.4 * math.sin(a)) for a in ang),
+                         handles=((-1.0, 0.0), (0.3, 0.2)))
+    return Plant(params)
+
+
+@pytest.mark.parametrize(("n", "damped"), [(2, False), (2, True), (5, True)])
+def test_step_matrices_compiled_equals_its_source_and_the_numpy_model(n: int, damped: bool) -> None:
+    from passivebot._fast.plant_kernels import step_matrices
+
+    plant = _model(n, damped)
+    m = plant.model  # type: ignore[attr-defined]
+    assert m.has_damping == damped
+    rng = np.random.default_rng(n)
+    h = 1e-3
+    for _ in range(50):
+        q, v, f = rng.normal(size=m.N), rng.normal(size=m.N), 20 * rng.normal(size=(2, 2))
+        args = (q, v, m.s, m.body_inertia, m.wheel_jacobians, m.object_mass, m.object_inertia, m.handles, f,
+                m.rolling, m.joint_damping, h, m.has_damping)
+        fast = step_matrices(*args)
+        for a, b in zip(fast, step_matrices.py_func(*args), strict=True):
+            assert np.array_equal(a, b)  # compiled = interpreted source, bit for bit
+        asm = m.assemble(q, v)
+        A = asm.mass_matrix + h * m.damping_matrix(asm.wheel_map) if damped else asm.mass_matrix
+        Qh = m.human_generalized_force(q, f)
+        ref = (asm.mass_matrix, A, asm.wheel_map, Qh, asm.mass_matrix @ v + h * (Qh - asm.velocity_terms))
+        # numpy's small matrix products sum in another order: rounding-level differences only.
+        for a, b in zip(fast, ref, strict=True):
+            assert np.max(np.abs(a - b)) <= 1e-14 * max(1.0, float(np.max(np.abs(b))))
+
+
+def test_plant_runs_agree_with_and_without_the_kernel(monkeypatch: pytest.MonkeyPatch) -> None:
+    from passivebot.plant import stepper
+
+    def run(fast: bool) -> list[object]:
+        monkeypatch.setattr(stepper, "FAST", fast)
+        plant = _model(2, True)
+        s = plant.reset(v0=[0.3, 0.1, 0.2, 0.0, 0.0])  # type: ignore[attr-defined]
+        out = []
+        for i in range(400):  # brakes modulated around holding: stick-slip switches
+            cmd = np.clip(0.4 + 0.4 * np.sin(0.03 * i + np.arange(6).reshape(2, 3)), 0, 5.6)
+            f = np.array([[15.0 * (1 + math.sin(0.002 * i)), 5.0], [0.0, -3.0]])
+            s = plant.step(s, cmd, f)  # type: ignore[attr-defined]
+            out.append(s)
+        return out
+
+    a, b = run(True), run(False)
+    sticking = sum(int(np.sum(np.abs(s.wheel_speeds) == 0.0)) for s in a)  # type: ignore[attr-defined]
+    assert sticking > 0  # the test covers the stuck-wheel projection too
+    for sa, sb in zip(a, b, strict=True):
+        for key in ("q", "v", "torques", "wheel_speeds", "odometry"):
+            assert np.max(np.abs(getattr(sa, key) - getattr(sb, key))) <= 1e-12, key
+        assert abs(sa.brake_dissipation - sb.brake_dissipation) <= 1e-12  # type: ignore[attr-defined]

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from passivebot._fast import ENABLED as FAST
+from passivebot._fast.plant_kernels import step_matrices
 from passivebot.plant.brake_qp import solve_brake_impulses, spd_solve
 from passivebot.plant.model import PlantModel
 from passivebot.plant.params import BrakeFailure
@@ -122,13 +124,22 @@ def velocity_step(
     dt : float
         Step ``h``, s.
     """
-    asm = model.assemble(q, v)
-    M, W = asm.mass_matrix, asm.wheel_map
-    A = M + dt * model.damping_matrix(W) if model.has_damping else M
-    Qh = model.human_generalized_force(q, human_forces)
+    if FAST:
+        # The same matrices in one compiled pass (agrees with the numpy form to rounding).
+        M, A, W, Qh, rhs0 = step_matrices(
+            q, v, model.s, model.body_inertia, model.wheel_jacobians, model.object_mass, model.object_inertia,
+            model.handles, np.ascontiguousarray(human_forces, dtype=float), model.rolling, model.joint_damping,
+            dt, model.has_damping,
+        )
+    else:
+        asm = model.assemble(q, v)
+        M, W = asm.mass_matrix, asm.wheel_map
+        A = M + dt * model.damping_matrix(W) if model.has_damping else M
+        Qh = model.human_generalized_force(q, human_forces)
+        rhs0 = M @ v + dt * (Qh - asm.velocity_terms)
     # One Cholesky solve gives v_f and A^-1 W^T (the brake QP's Hessian factor) together.
     rhs = np.empty((model.N, 1 + W.shape[0]), order="F")  # LAPACK order: no copy
-    rhs[:, 0] = M @ v + dt * (Qh - asm.velocity_terms)
+    rhs[:, 0] = rhs0
     rhs[:, 1:] = W.T
     sol_f = spd_solve(A, rhs)
     v_free = sol_f[:, 0]

@@ -1,0 +1,159 @@
+"""The plant's per-step matrices in one compiled pass (see :mod:`passivebot.plant.model`).
+
+:func:`step_matrices` computes, from ``(q, q_dot)`` and the human forces, what one velocity step
+needs before the brake QP: ``M(q)``, the step metric ``A = M + h D``, ``W(q)``, ``Q_h`` and the
+free-velocity right-hand side ``M q_dot + h (Q_h - c(q, q_dot))``. It is the same algebra as
+``PlantModel.assemble`` / ``damping_matrix`` / ``human_generalized_force`` (whose docstrings hold
+the derivations), written as loops over the few non-zeros of ``B_k`` so it compiles to a few
+hundred floating-point operations instead of two dozen numpy calls.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from passivebot._fast import jit
+
+__all__ = ["step_matrices"]
+
+FloatArray = NDArray[np.float64]
+
+
+@jit
+def step_matrices(
+    q: FloatArray,
+    v: FloatArray,
+    attachments: FloatArray,
+    body_inertia: FloatArray,
+    wheel_jacobians: FloatArray,
+    object_mass: float,
+    object_inertia: float,
+    handles: FloatArray,
+    forces: FloatArray,
+    rolling: FloatArray,
+    joint_damping: FloatArray,
+    dt: float,
+    damped: bool,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``M``, ``A``, ``W``, ``Q_h`` and ``rhs`` of one step.
+
+    Parameters
+    ----------
+    q, v : ndarray, shape (N,)
+        Configuration and velocity, ``N = n + 3``.
+    attachments : ndarray, shape (n, 2)
+        ``s_k`` in the object frame, m.
+    body_inertia : ndarray, shape (n, 3, 3)
+        ``M_b,k`` (kg, kg m²).
+    wheel_jacobians : ndarray, shape (n, k, 3)
+        ``J_w,k``.
+    object_mass, object_inertia : float
+        kg, kg m².
+    handles, forces : ndarray, shape (H, 2)
+        Handle points (object frame, m) and world forces there (N).
+    rolling : ndarray, shape (n k,)
+        Rolling resistance per wheel, N m s.
+    joint_damping : ndarray, shape (N, N)
+        ``Σ_k d_k g_k g_k^T`` (constant).
+    dt : float
+        Step ``h``, s.
+    damped : bool
+        Include ``h D`` in ``A`` (viscous losses implicit).
+
+    Returns
+    -------
+    M, A : ndarray, shape (N, N)
+    W : ndarray, shape (n k, N)
+    Qh : ndarray, shape (N,)
+    rhs : ndarray, shape (N,)
+        ``M v + h (Q_h - c(q, v))``.
+    """
+    n = attachments.shape[0]
+    kw = wheel_jacobians.shape[1]
+    N = n + 3
+    theta, thd = q[2], v[2]
+    # B_k (3, N) has non-zeros in columns 0, 1, 2 (rows 0-1) and 3 + k (row 2): keep its
+    # 3 x 3 block b[k] over columns (0, 1, 2); column 3 + k of row 2 is 1.
+    b = np.zeros((n, 3, 3))
+    for k in range(n):
+        psi = q[3 + k]
+        cp, sp = math.cos(psi), math.sin(psi)
+        cb, sb = math.cos(theta - psi), math.sin(theta - psi)
+        jx, jy = -attachments[k, 1], attachments[k, 0]
+        b[k, 0, 0], b[k, 0, 1], b[k, 0, 2] = cp, sp, cb * jx - sb * jy
+        b[k, 1, 0], b[k, 1, 1], b[k, 1, 2] = -sp, cp, sb * jx + cb * jy
+    M = np.zeros((N, N))
+    M[0, 0] += object_mass
+    M[1, 1] += object_mass
+    M[2, 2] += object_inertia
+    c = np.zeros(N)
+    W = np.zeros((n * kw, N))
+    for k in range(n):
+        I = body_inertia[k]
+        # Full rows of B_k as 4 columns: (0, 1, 2, 3 + k).
+        Bk = np.zeros((3, 4))
+        for r in range(2):
+            for j in range(3):
+                Bk[r, j] = b[k, r, j]
+        Bk[2, 3] = 1.0
+        cols = (0, 1, 2, 3 + k)
+        IB = np.zeros((3, 4))
+        for r in range(3):
+            for j in range(4):
+                acc = 0.0
+                for m in range(3):
+                    acc += I[r, m] * Bk[m, j]
+                IB[r, j] = acc
+        for i in range(4):
+            for j in range(4):
+                acc = 0.0
+                for m in range(3):
+                    acc += Bk[m, i] * IB[m, j]
+                M[cols[i], cols[j]] += acc
+        for w in range(kw):
+            for j in range(4):
+                acc = 0.0
+                for m in range(3):
+                    acc += wheel_jacobians[k, w, m] * Bk[m, j]
+                W[k * kw + w, cols[j]] = acc
+        # Velocity-product terms: nu = B v; B_dot v top rows J(-psi_dot nu_xy + theta_dot² R(theta - psi) J s).
+        pd = v[3 + k]
+        nu0 = Bk[0, 0] * v[0] + Bk[0, 1] * v[1] + Bk[0, 2] * thd
+        nu1 = Bk[1, 0] * v[0] + Bk[1, 1] * v[1] + Bk[1, 2] * thd
+        nu2 = pd
+        a0 = thd * thd * Bk[0, 2] - pd * nu0
+        a1 = thd * thd * Bk[1, 2] - pd * nu1
+        x1 = (-a1, a0, 0.0)
+        p0 = I[0, 0] * nu0 + I[0, 1] * nu1 + I[0, 2] * nu2
+        p1 = I[1, 0] * nu0 + I[1, 1] * nu1 + I[1, 2] * nu2
+        g0 = I[0, 0] * x1[0] + I[0, 1] * x1[1] + I[0, 2] * x1[2] - pd * p1
+        g1 = I[1, 0] * x1[0] + I[1, 1] * x1[1] + I[1, 2] * x1[2] + pd * p0
+        g2 = I[2, 0] * x1[0] + I[2, 1] * x1[1] + I[2, 2] * x1[2] + (nu0 * p1 - nu1 * p0)
+        for j in range(4):
+            c[cols[j]] += Bk[0, j] * g0 + Bk[1, j] * g1 + Bk[2, j] * g2
+    A = M.copy()
+    if damped:
+        for i in range(N):
+            for j in range(N):
+                acc = 0.0
+                for r in range(n * kw):
+                    acc += W[r, i] * rolling[r] * W[r, j]
+                A[i, j] += dt * (acc + joint_damping[i, j])
+    Qh = np.zeros(N)
+    ct, st = math.cos(theta), math.sin(theta)
+    for h in range(handles.shape[0]):
+        rx = ct * handles[h, 0] - st * handles[h, 1]
+        ry = st * handles[h, 0] + ct * handles[h, 1]
+        Qh[0] += forces[h, 0]
+        Qh[1] += forces[h, 1]
+        Qh[2] += rx * forces[h, 1] - ry * forces[h, 0]
+    rhs = np.zeros(N)
+    for i in range(N):
+        acc = 0.0
+        for j in range(N):
+            acc += M[i, j] * v[j]
+        rhs[i] = acc + dt * (Qh[i] - c[i])
+    return M, A, W, Qh, rhs
