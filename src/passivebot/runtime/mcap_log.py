@@ -25,8 +25,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from passivebot.result import Result
 from passivebot.runtime.messages import MessageError, pack_result, unpack_result
 
@@ -64,16 +62,43 @@ def _pose(x: float, y: float, yaw: float, z: float = 0.0) -> Any:
     return Pose(position=Vector3(x=float(x), y=float(y), z=z), orientation=_quat(yaw))
 
 
+def arrow_geometry(force: Sequence[float]) -> tuple[float, float]:
+    """Yaw (rad) and length (m, ``|F| / FORCE_SCALE``) of the arrow drawn for a world-frame force (N)."""
+    fx, fy = float(force[0]), float(force[1])
+    return math.atan2(fy, fx), math.hypot(fx, fy) / FORCE_SCALE
+
+
+def force_arrows(result: Result, i: int) -> list[tuple[str, tuple[float, float], tuple[float, float]]]:
+    """The force arrows of sample ``i``: ``(name, origin (x, y) m, force (f_x, f_y) N)``, world frame.
+
+    The human's force starts at the handle (the scenario's ``human.handle``, object frame, moved
+    with the object's pose); each robot's virtual and brake forces start at its centre.
+    """
+    human = result.scenario.get("human", {}) if isinstance(result.scenario, dict) else {}
+    hx, hy = (float(v) for v in human.get("handle", (0.0, 0.0)))
+    x, y, th = (float(v) for v in result.object_pose[i])
+    c, s = math.cos(th), math.sin(th)
+    out = [("human_force", (x + c * hx - s * hy, y + s * hx + c * hy), _xy(result.human_force[i]))]
+    for k in range(result.n_robots):
+        origin = _xy(result.robot_pose[i, k, :2])
+        out.append((f"robot{k}/virtual_force", origin, _xy(result.virtual_force[i, k])))
+        out.append((f"robot{k}/brake_force", origin, _xy(result.brake_force[i, k])))
+    return out
+
+
+def _xy(v: Any) -> tuple[float, float]:
+    return float(v[0]), float(v[1])
+
+
 def _arrow(origin: Sequence[float], force: Sequence[float], color: Any, z: float) -> Any | None:
     from foxglove.messages import ArrowPrimitive
 
-    fx, fy = float(force[0]), float(force[1])
-    length = math.hypot(fx, fy) / FORCE_SCALE
+    yaw, length = arrow_geometry(force)
     if not math.isfinite(length) or length < 1e-4:
         return None
     head = min(0.05, 0.5 * length)
     return ArrowPrimitive(
-        pose=_pose(origin[0], origin[1], math.atan2(fy, fx), z),
+        pose=_pose(origin[0], origin[1], yaw, z),
         shaft_length=length - head,
         shaft_diameter=0.01,
         head_length=head,
@@ -98,8 +123,6 @@ def scene_updates(result: Result) -> list[tuple[int, Any]]:
 
     obj = result.scenario.get("object", {}) if isinstance(result.scenario, dict) else {}
     size = obj.get("size") or (1.0, 0.5)
-    human = result.scenario.get("human", {}) if isinstance(result.scenario, dict) else {}
-    handle = np.asarray(human.get("handle", (0.0, 0.0)), dtype=float)
     grey, blue, red, green, orange = (
         Color(r=0.6, g=0.6, b=0.6, a=0.8),
         Color(r=0.2, g=0.4, b=0.9, a=1.0),
@@ -129,15 +152,18 @@ def scene_updates(result: Result) -> list[tuple[int, Any]]:
                 cubes=[CubePrimitive(pose=_pose(x, y, th, 0.05), size=_vec(size[0], size[1], 0.1), color=grey)],
             ),
         ]
-        c, s = math.cos(th), math.sin(th)
-        h = (x + c * handle[0] - s * handle[1], y + s * handle[0] + c * handle[1])
-        arrows = [a for a in [_arrow(h, result.human_force[i], orange, 0.12)] if a is not None]
-        entities.append(SceneEntity(timestamp=stamp, frame_id="world", id="human_force", arrows=arrows))
+        arrows = {name: (origin, force) for name, origin, force in force_arrows(result, i)}
+        human_arrow = _arrow(*arrows["human_force"], orange, 0.12)
+        entities.append(
+            SceneEntity(
+                timestamp=stamp, frame_id="world", id="human_force", arrows=[human_arrow] if human_arrow else []
+            )
+        )
         for k in range(result.n_robots):
             rx, ry, psi = (float(v) for v in result.robot_pose[i, k])
             forces = [
-                _arrow((rx, ry), result.virtual_force[i, k], blue, 0.15),
-                _arrow((rx, ry), result.brake_force[i, k], red, 0.16),
+                _arrow(*arrows[f"robot{k}/virtual_force"], blue, 0.15),
+                _arrow(*arrows[f"robot{k}/brake_force"], red, 0.16),
             ]
             entities.append(
                 SceneEntity(

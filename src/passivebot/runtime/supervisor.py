@@ -92,8 +92,9 @@ class RuntimeRun:
     pids : dict of str to list of int
         Every PID started, by process name (a restarted robot has several).
     config : RunConfig
-    workdir : pathlib.Path
-        Where the config, the plant's outputs and the node logs are.
+    workdir : pathlib.Path or None
+        Where the config, the plant's outputs and the node logs are (None: a temporary
+        directory, already removed).
     """
 
     result: Result
@@ -102,7 +103,7 @@ class RuntimeRun:
     events: list[SupervisorEvent]
     pids: dict[str, list[int]]
     config: RunConfig
-    workdir: Path
+    workdir: Path | None
 
     def robot_counters(self, robot: int) -> dict[str, int]:
         """Robot ``robot``'s counters summed over its processes (restarts included)."""
@@ -300,7 +301,16 @@ class Supervisor:
         RuntimeFailure
             A node did not come up, the plant exited with an error, or ``run_timeout`` passed.
         """
-        workdir = Path(self.workdir) if self.workdir is not None else Path(tempfile.mkdtemp(prefix="passivebot-run-"))
+        # Without a workdir the config, logs and outputs live in a temporary directory that is
+        # removed at the end (the Result and stats are read into memory first).
+        temp = tempfile.TemporaryDirectory(prefix="passivebot-run-") if self.workdir is None else None
+        try:
+            return self._run(Path(temp.name) if temp is not None else Path(self.workdir))  # type: ignore[arg-type]
+        finally:
+            if temp is not None:
+                temp.cleanup()
+
+    def _run(self, workdir: Path) -> RuntimeRun:
         workdir.mkdir(parents=True, exist_ok=True)
         sup_port = free_port()
         plant_port = free_port()
@@ -360,7 +370,8 @@ class Supervisor:
 
             stats = json.loads((workdir / "plant" / STATS_FILE).read_text(encoding="utf-8"))
             self._stop_robots()
-            return RuntimeRun(result, stats, dict(self.statuses), list(self.events), dict(self.pids), cfg, workdir)
+            kept = workdir if self.workdir is not None else None
+            return RuntimeRun(result, stats, dict(self.statuses), list(self.events), dict(self.pids), cfg, kept)
         finally:
             for proc in self._procs.values():
                 self._end(proc, 2.0)
