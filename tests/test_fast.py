@@ -151,10 +151,11 @@ def test_step_matrices_compiled_equals_its_source_and_the_numpy_model(n: int, da
 
 
 def test_plant_runs_agree_with_and_without_the_kernel(monkeypatch: pytest.MonkeyPatch) -> None:
-    from passivebot.plant import stepper
+    from passivebot.plant import sensors, stepper
 
     def run(fast: bool) -> list[object]:
         monkeypatch.setattr(stepper, "FAST", fast)
+        monkeypatch.setattr(sensors, "FAST", fast)
         plant = _model(2, True)
         s = plant.reset(v0=[0.3, 0.1, 0.2, 0.0, 0.0])  # type: ignore[attr-defined]
         out = []
@@ -172,3 +173,34 @@ def test_plant_runs_agree_with_and_without_the_kernel(monkeypatch: pytest.Monkey
         for key in ("q", "v", "torques", "wheel_speeds", "odometry"):
             assert np.max(np.abs(getattr(sa, key) - getattr(sb, key))) <= 1e-12, key
         assert abs(sa.brake_dissipation - sb.brake_dissipation) <= 1e-12  # type: ignore[attr-defined]
+
+
+def test_step_energies_and_odometry_kernels_equal_their_source_and_numpy() -> None:
+    from passivebot._fast.plant_kernels import odometry_step, step_energies
+
+    plant = _model(3, True)
+    m = plant.model  # type: ignore[attr-defined]
+    odo = plant._odo  # type: ignore[attr-defined]
+    rng = np.random.default_rng(9)
+    h = 1e-3
+    for _ in range(50):
+        N, nk = m.N, m.n * m.k
+        X = rng.normal(size=(N, N))
+        A = X @ X.T + N * np.eye(N)
+        vf, vp, Qh = rng.normal(size=N), rng.normal(size=N), rng.normal(size=N)
+        lam, ws = rng.normal(size=nk), rng.normal(size=nk)
+        args = (A, vf, vp, Qh, lam, ws, m.rolling, m.joint, h, True)
+        got = step_energies(*args)
+        assert got == step_energies.py_func(*args)
+        jr = m.joint_rates(vp)
+        want = (0.5 * vf @ (A @ vf), 0.5 * vp @ (A @ vp), h * Qh @ vp, -lam @ ws, h * (m.rolling @ (ws * ws)),
+                h * (m.joint @ (jr * jr)))
+        assert np.allclose(got, want, rtol=1e-14, atol=1e-15)
+        pose, dphi = rng.normal(size=(m.n, 3)), 0.01 * rng.normal(size=(m.n, m.k))
+        fast = odometry_step(pose, dphi, odo.body_from_wheels)
+        assert np.array_equal(fast, odometry_step.py_func(pose, dphi, odo.body_from_wheels))
+        d = (odo.body_from_wheels @ dphi[:, :, None])[:, :, 0]
+        mid = pose[:, 2] + 0.5 * d[:, 2]
+        want_pose = pose + np.stack([np.cos(mid) * d[:, 0] - np.sin(mid) * d[:, 1],
+                                     np.sin(mid) * d[:, 0] + np.cos(mid) * d[:, 1], d[:, 2]], axis=1)
+        assert np.max(np.abs(fast - want_pose)) <= 1e-15 * max(1.0, float(np.max(np.abs(pose))))

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from passivebot._fast import jit
 
-__all__ = ["step_matrices"]
+__all__ = ["odometry_step", "step_energies", "step_matrices"]
 
 FloatArray = NDArray[np.float64]
 
@@ -157,3 +157,77 @@ def step_matrices(
             acc += M[i, j] * v[j]
         rhs[i] = acc + dt * (Qh[i] - c[i])
     return M, A, W, Qh, rhs
+
+
+@jit
+def step_energies(
+    A: FloatArray,
+    v_free: FloatArray,
+    vp: FloatArray,
+    Qh: FloatArray,
+    impulses: FloatArray,
+    ws: FloatArray,
+    rolling: FloatArray,
+    joint: FloatArray,
+    dt: float,
+    damped: bool,
+) -> tuple[float, float, float, float, float, float]:
+    """Energy figures of one step (:class:`passivebot.plant.stepper.StepOutput`), J.
+
+    Returns ``(½ v_f^T A v_f, ½ v+^T A v+, h Q_h . v+, -lambda . W v+, h Σ b phi_dot+²,
+    h Σ d (psi_dot+ - theta_dot+)²)``; the last two are 0 without damping.
+    """
+    N = vp.shape[0]
+    e_free = 0.0
+    e_post = 0.0
+    for i in range(N):
+        af = 0.0
+        ap = 0.0
+        for j in range(N):
+            af += A[i, j] * v_free[j]
+            ap += A[i, j] * vp[j]
+        e_free += v_free[i] * af
+        e_post += vp[i] * ap
+    work = 0.0
+    for i in range(N):
+        work += dt * Qh[i] * vp[i]
+    brake = 0.0
+    for i in range(ws.shape[0]):
+        brake += impulses[i] * ws[i]
+    rolling_d = 0.0
+    joint_d = 0.0
+    if damped:
+        acc = 0.0
+        for i in range(ws.shape[0]):
+            acc += rolling[i] * (ws[i] * ws[i])
+        rolling_d = dt * acc
+        acc = 0.0
+        for k in range(joint.shape[0]):
+            jr = vp[3 + k] - vp[2]
+            acc += joint[k] * (jr * jr)
+        joint_d = dt * acc
+    return 0.5 * e_free, 0.5 * e_post, work, -brake, rolling_d, joint_d
+
+
+@jit
+def odometry_step(odometry: FloatArray, dphi: FloatArray, body_from_wheels: FloatArray) -> FloatArray:
+    """Dead-reckoned poses (n, 3) after encoder increments ``dphi`` (n, k) (``OdometryModel.update``).
+
+    The body displacement ``J_w^+ Δphi`` is applied at the mid-step heading.
+    """
+    n, kw = dphi.shape
+    out = odometry.copy()
+    for r in range(n):
+        d0 = 0.0
+        d1 = 0.0
+        d2 = 0.0
+        for w in range(kw):
+            d0 += body_from_wheels[r, 0, w] * dphi[r, w]
+            d1 += body_from_wheels[r, 1, w] * dphi[r, w]
+            d2 += body_from_wheels[r, 2, w] * dphi[r, w]
+        mid = odometry[r, 2] + 0.5 * d2
+        c, s = math.cos(mid), math.sin(mid)
+        out[r, 0] += c * d0 - s * d1
+        out[r, 1] += s * d0 + c * d1
+        out[r, 2] += d2
+    return out

@@ -13,6 +13,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from passivebot._fast import ENABLED as FAST
+from passivebot._fast.plant_kernels import odometry_step
 from passivebot.plant.params import PlantParams, SensorParams
 
 __all__ = ["OdometryModel", "quantise"]
@@ -65,6 +67,8 @@ class OdometryModel:
         if s.odometry_increment_noise > 0.0:
             assert rng is not None
             dphi = dphi + rng.normal(0.0, s.odometry_increment_noise, size=dphi.shape)
+        if FAST:  # the same arithmetic, compiled
+            return odometry_step(odometry, np.ascontiguousarray(dphi), self.body_from_wheels)
         d = (self.body_from_wheels @ dphi[:, :, None])[:, :, 0]  # body (dx, dy, dpsi)
         mid = odometry[:, 2] + 0.5 * d[:, 2]
         c, sn = np.cos(mid), np.sin(mid)

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from passivebot._fast import ENABLED as FAST
-from passivebot._fast.plant_kernels import step_matrices
+from passivebot._fast.plant_kernels import step_energies, step_matrices
 from passivebot.plant.brake_qp import solve_brake_impulses, spd_solve
 from passivebot.plant.model import PlantModel
 from passivebot.plant.params import BrakeFailure
@@ -146,6 +146,23 @@ def velocity_step(
     sol = solve_brake_impulses(A, W, v_free, dt * levels.reshape(-1), A_inv_Wt=sol_f[:, 1:])
     vp = sol.velocity
     ws = sol.wheel_speeds
+    if FAST:
+        e_free, e_post, work, brake, rolling, joint = step_energies(
+            A, v_free, vp, Qh, sol.impulses, ws, model.rolling, model.joint, dt, model.has_damping
+        )
+        return StepOutput(
+            velocity=vp,
+            free_velocity=v_free,
+            impulses=sol.impulses,
+            wheel_speeds=ws,
+            sticking=sol.sticking,
+            metric_energy_free=e_free,
+            metric_energy_post=e_post,
+            human_work=work,
+            brake_dissipation=brake,
+            rolling_dissipation=rolling,
+            joint_dissipation=joint,
+        )
     jr = model.joint_rates(vp) if model.has_damping else vp
     return StepOutput(
         velocity=vp,
