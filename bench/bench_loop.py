@@ -80,6 +80,7 @@ def loop_step_seconds(n: int, steps: int, repeat: int, controller: str = "distri
         ctrls = [make_controller(controller, sim.plan, j) for j in range(n)]
         for c in ctrls:
             c.reset()
+        human.reset(np.random.default_rng(0))  # each repetition starts the same run again
         state = state0
         for _ in range(steps):
             outs = [c.step(o) for c, o in zip(ctrls, plant.observe(state), strict=True)]
