@@ -76,8 +76,13 @@ def _rotate(theta: ArrayLike, vec: ArrayLike, sign: float) -> FloatArray:
         if sign > 0:
             return np.array([c * x - s * y, s * x + c * y])
         return np.array([c * x + s * y, -s * x + c * y])
-    th = np.asarray(theta, dtype=float)
-    ca, sa = np.cos(th), np.sin(th)
+    ca: Any
+    sa: Any
+    if _scalar_angle(theta):  # one angle for many vectors: plain floats broadcast the same
+        ca, sa = math.cos(theta), math.sin(theta)  # type: ignore[arg-type]
+    else:
+        th = np.asarray(theta, dtype=float)
+        ca, sa = np.cos(th), np.sin(th)
     vx, vy = v[..., 0], v[..., 1]
     if sign > 0:
         first, second = ca * vx - sa * vy, sa * vx + ca * vy
