@@ -14,16 +14,18 @@ from passivebot.control import (
     ControlOutput,
     Plan,
     RobotController,
-    capacity_compensation,
-    compensation_direction,
+    cannot_generate,
     make_controller,
+    missing_moment,
     moment_arm,
     moment_preserving_projection,
     paper_compensation,
+    signed_compensation,
+    unachievable_force,
     virtual_force,
 )
 from passivebot.control.estimation import ObjectEstimator
-from passivebot.kinematics import OmniRobot, body_from_world, rot2, world_from_body
+from passivebot.kinematics import OmniRobot, body_from_world, cross2, rot2, world_from_body
 from passivebot.observation import RobotObservation
 from passivebot.path import paper_path
 from passivebot.plant import Plant, PlantModel, PlantParams, PlantState, RobotParams
@@ -229,57 +231,70 @@ def _in_polygon(poly, p, tol=1e-7) -> bool:
     return bool(np.all(e[:, 0] * (p[1] - poly[:, 1]) - e[:, 1] * (p[0] - poly[:, 0]) >= -tol * (1 + np.abs(p).max())))
 
 
-@pytest.mark.parametrize("seed", range(40))
-def test_capacity_compensation_restores_the_moment_inside_the_braking_half_planes(seed: int) -> None:
+@pytest.mark.parametrize("seed", range(60))
+def test_signed_compensation_restores_the_missing_moment_with_the_papers_magnitudes(seed: int) -> None:
     rng = np.random.default_rng(seed)
     n = int(rng.integers(2, 5))
     r = rng.normal(size=(n, 2))
     v = rng.normal(size=(n, 2))
     f = rng.normal(scale=10.0, size=(n, 2))
-    planned, missing = capacity_compensation(r, v, f)
-    p = moment_arm(r)
-    assert np.all(np.sum(planned * v, axis=1) <= 1e-9)  # every planned force brakes
-    _, cap = compensation_direction(r, v, missing)
-    if np.sum(cap) > 0:
-        assert float(np.sum(planned * p)) == pytest.approx(float(np.sum(f * p)), rel=1e-9, abs=1e-9)
-    # A robot that can give its whole force keeps it, plus at most its share.
-    able = np.sum(f * v, axis=1) <= 0
-    extra = planned - f
-    share = abs(missing) / np.sum(cap) if np.sum(cap) > 0 else 0.0
-    np.testing.assert_allclose(np.linalg.norm(extra[able], axis=1), share * (cap[able] > 0), rtol=1e-9, atol=1e-12)
+    if seed % 5 == 0:
+        r[0] = 0.0  # a robot on the representative point takes no share
+    ours = signed_compensation(r, v, f)
+    paper = paper_compensation(r, v, f)
+    unable = cannot_generate(v, f)
+    n_un = missing_moment(r, unachievable_force(f, unable))
+    has_arm = ~unable & (np.linalg.norm(r, axis=1) > 0)
+    got = float(np.sum(-cross2(r, ours)))
+    if has_arm.any():
+        assert got == pytest.approx(n_un, rel=1e-12, abs=1e-12)  # exactly the missing moment
+    else:
+        assert got == 0.0
+    # Same component magnitudes as eqs. 26–27 (only the signs differ), zero for unable robots.
+    np.testing.assert_allclose(np.abs(ours), np.abs(paper), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(ours[unable], 0.0)
 
 
-def test_compensation_direction_is_the_best_braking_direction() -> None:
-    rng = np.random.default_rng(2)
-    angles = np.linspace(0, 2 * math.pi, 20001)
-    units = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    for _ in range(30):
-        r, v = rng.normal(size=(1, 2)), rng.normal(size=(1, 2))
-        sign = rng.choice([-1.0, 1.0])
-        d, cap = compensation_direction(r, v, sign)
-        ok = units @ v[0] <= 0
-        best = float(np.max(sign * (units[ok] @ moment_arm(r[0]))))
-        # Feasible (it brakes), it achieves its capacity, and no sampled braking direction beats it.
-        assert d[0] @ v[0] <= 1e-12
-        assert sign * d[0] @ moment_arm(r[0]) == pytest.approx(cap[0], abs=1e-12)
-        assert cap[0] >= best - 1e-12
-        assert cap[0] <= best + np.linalg.norm(r) * (angles[1] - angles[0])
+def test_signed_compensation_fixes_the_papers_sign_one_behind_the_other() -> None:
+    # Inline: the front robot (s = (0.4, 0)) cannot push left along its leftward drift; the
+    # rear one's own force points left too, so eq. 27 pushes it left: the wrong moment.
+    r = np.array([[-0.4, 0.0], [0.4, 0.0]])
+    v = np.array([[0.3, 0.05], [0.3, -0.05]])
+    f = np.array([[0.0, 6.0], [-1.0, 2.0]])
+    assert cannot_generate(v, f).tolist() == [True, False]
+    n_un = missing_moment(r, unachievable_force(f, cannot_generate(v, f)))
+    assert n_un == pytest.approx(2.4)
+    paper = paper_compensation(r, v, f)
+    assert float(np.sum(-cross2(r, paper))) == pytest.approx(-2.4)  # the wrong sign
+    ours = signed_compensation(r, v, f)
+    np.testing.assert_allclose(ours, [[0.0, 0.0], [0.0, -6.0]], atol=1e-12)
+    assert float(np.sum(-cross2(r, ours))) == pytest.approx(2.4)
 
 
-def test_capacity_controller_realises_its_plan_on_its_own_polygon() -> None:
+@pytest.mark.parametrize("seed", range(6))
+def test_capacity_controller_is_eq30_signed_and_realised_on_its_own_polygon(seed: int) -> None:
     plan = _plan()
-    q, v = _state(4)
-    _, pairs = _observations(q, v)
+    q, v = _state(seed)
+    model, pairs = _observations(q, v)
+    ref = plan.reference(q[:2], v[:2])
+    vel = model.robot_velocities(q, v)[:, :2]
+    fv = virtual_force(plan.kp, plan.kd, ref.robot_positions, model.robot_poses(q)[:, :2], ref.robot_velocities, vel)
+    R = rot2(q[2])
+    comp = signed_compensation(plan.r_re, vel @ R, fv @ R, v_eps=plan.v_eps) @ R.T
     for k in range(2):
-        ctrl = CapacityController(plan, k)
-        out = _run(ctrl, pairs[k])
-        poly_world = world_from_body(q[3 + k], feasible_force_polygon(OmniRobot(), pairs[k][1].wheel_speeds))
-        assert len(poly_world) == 1 or _in_polygon(poly_world, out.brake_force, tol=1e-6)
+        out = _run(CapacityController(plan, k), pairs[k])
+        np.testing.assert_allclose(out.virtual_force, fv[k] + comp[k], atol=1e-9)
+        # The brake force is the polygon point nearest to the virtual force in the metric that
+        # weighs the moment-arm direction 1 + moment_priority times (brute force over the polygon).
+        poly = world_from_body(q[3 + k], feasible_force_polygon(OmniRobot(), pairs[k][1].wheel_speeds))
+        assert len(poly) == 1 or _in_polygon(poly, out.brake_force, tol=1e-6)
         arm = world_from_body(q[2], moment_arm(plan.r_re[k]))
-        # Either the planned moment is kept exactly, or the polygon's best moment is used.
-        reach = poly_world @ arm
-        want = float(np.clip(out.virtual_force @ arm, reach.min(), reach.max()))
-        assert float(out.brake_force @ arm) == pytest.approx(want, abs=1e-7)
+        u = arm / np.linalg.norm(arm)
+        A = np.eye(2) + CapacityController.moment_priority * np.outer(u, u)
+        pts = np.vstack([np.random.default_rng(0).dirichlet(np.ones(len(poly)), size=5000) @ poly, poly])
+        d = np.einsum("ij,jk,ik->i", pts - out.virtual_force, A, pts - out.virtual_force)
+        e = out.brake_force - out.virtual_force
+        assert e @ A @ e <= d.min() + 1e-6
 
 
 def test_capacity_controller_polygon_cache_is_exact() -> None:
@@ -292,16 +307,6 @@ def test_capacity_controller_polygon_cache_is_exact() -> None:
         w[rng.random(3) < 0.1] = 0.0
         np.testing.assert_array_equal(ctrl._polygon(w), feasible_force_polygon(robot, w))
     assert 1 < len(ctrl._polygons) <= 27
-
-
-def test_braking_part_removes_only_the_push_along_the_motion() -> None:
-    from passivebot.control import braking_part
-
-    v = np.array([[1.0, 0.0], [1.0, 0.0], [1e-4, 0.0], [0.6, 0.8]])
-    f = np.array([[2.0, 3.0], [-2.0, 3.0], [2.0, 3.0], [3.0, 4.0]])
-    np.testing.assert_allclose(
-        braking_part(v, f, v_eps=1e-3), [[0.0, 3.0], [-2.0, 3.0], [2.0, 3.0], [0.0, 0.0]], atol=1e-15
-    )
 
 
 def test_moment_weighted_projection_spans_eq10_to_the_exact_moment() -> None:

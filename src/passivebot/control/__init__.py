@@ -16,11 +16,10 @@ from passivebot.control.controllers import (
 from passivebot.control.estimation import ObjectEstimate, ObjectEstimator, estimate_object
 from passivebot.control.ours import (
     CapacityController,
-    braking_part,
-    capacity_compensation,
-    compensation_direction,
     moment_arm,
     moment_preserving_projection,
+    moment_weighted_projection,
+    signed_compensation,
 )
 from passivebot.control.paper import (
     cannot_generate,
@@ -49,11 +48,8 @@ __all__ = [
     "Plan",
     "Reference",
     "RobotController",
-    "braking_part",
     "cannot_generate",
-    "capacity_compensation",
     "compensation_components",
-    "compensation_direction",
     "estimate_object",
     "feasibility_angle",
     "final_virtual_force",
@@ -62,9 +58,11 @@ __all__ = [
     "missing_moment",
     "moment_arm",
     "moment_preserving_projection",
+    "moment_weighted_projection",
     "object_frame",
     "paper_compensation",
     "share_magnitude",
+    "signed_compensation",
     "unachievable_force",
     "virtual_force",
     "world_compensation",

@@ -1,27 +1,27 @@
-"""Our controller: capacity-weighted, moment-signed compensation realised on the exact polygon.
+"""Our controller: the paper's share with the missing moment's sign, kept on the exact polygon.
 
-What it changes in the paper's Section IV, and why (each point is measured in the tests and the
-report):
+Two changes to Section IV, each measured (see the report and ``tests/test_control_closed_loop.py``):
 
-1. **What is missing.** The paper counts a robot's whole virtual force as missing when
-   ``theta_i < 90°`` and nothing otherwise (eqs. 18–20), although the robot still brakes for the
-   part of it that opposes nothing. We count the part a brake cannot give under the same
-   information (the robot's velocity only; its yaw, hence its exact polygon, is unknown to the
-   others): the component along the motion, ``F - max(0, F . v_hat) v_hat``
-   (:func:`braking_part`, the projection onto the half-plane ``F . v <= 0``, which holds every
-   braking force since its power ``F . v`` is never positive).
-2. **The sign of the compensation.** Eqs. 26–27 take each component's sign from the receiving
-   robot's own virtual force, so the compensation can add moment of the wrong sign. We push in
-   the direction that gives the missing moment's sign, perpendicular to the lever arm, turned
-   into the braking half-plane when needed (:func:`compensation_direction`).
-3. **The share.** Eq. 22 splits by lever arm only. We split by each robot's remaining moment
-   capacity under the model (the lever arm times the part of its best direction a brake can
-   give), the paper's own future work, so a robot that can only give moment by speeding up
-   takes no share.
-4. **Realisation.** The robot knows its own exact polygon (its own wheel speeds): instead of
-   the nearest point (eq. 10), which trades moment for force, it picks the polygon point that
-   keeps its planned moment about the representative point (or comes closest to it), nearest
-   to the planned force on that line (:func:`moment_preserving_projection`).
+1. **The sign of the compensation** (:func:`signed_compensation`). Eqs. 26–27 take the signs of
+   the compensation's components from the receiving robot's own virtual force, not from the
+   missing moment, so the compensation can add moment of the wrong sign. Measured on the paper
+   path, from robot 0's estimate at every control step with a missing moment: side by side
+   (Fig. 8) the paper's compensation has the right sign 99.7 % of the time, one behind the
+   other only 15 %. We keep the paper's test (eqs. 18–20), missing moment (eq. 21) and equal
+   share (eqs. 22–23), and push every able robot perpendicular to its lever arm (the direction
+   whose component magnitudes eq. 28 gives) with the sign of the missing moment, so the able
+   robots together give exactly ``N_un``.
+2. **The realisation** (:func:`moment_weighted_projection`). Each robot knows its own exact
+   feasible polygon (its own wheel speeds). Eq. 10 takes the polygon point nearest to the
+   virtual force, which trades moment about the representative point for force as readily as
+   anything else; we take the nearest point in a metric that counts the error along the
+   robot's moment arm ``1 + moment_priority`` times, so a robot keeps the moment the plan gives
+   it when its polygon allows. This uses the robot's remaining brake capacity, the paper's own
+   future work, without knowing the other robots' yaw (which no robot can observe).
+
+A first design (the part of each force a brake can give under a half-plane model, shares by
+capacity) was measured worse than the paper when the robots are one behind the other, and is
+not shipped.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from passivebot.brakes import feasible_force_polygon
 from passivebot.control.controllers import RobotController
 from passivebot.control.estimation import ObjectEstimate
+from passivebot.control.paper import cannot_generate, missing_moment, share_magnitude, unachievable_force
 from passivebot.control.plan import Plan, Reference
 from passivebot.control.virtual import object_frame, world_frame
 from passivebot.errors import check_array, check_positive
@@ -43,12 +44,10 @@ from passivebot.observation import RobotObservation
 
 __all__ = [
     "CapacityController",
-    "braking_part",
-    "capacity_compensation",
-    "compensation_direction",
     "moment_arm",
     "moment_preserving_projection",
     "moment_weighted_projection",
+    "signed_compensation",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -71,101 +70,28 @@ def moment_arm(r_re: ArrayLike) -> FloatArray:
     return np.stack([r[..., 1], -r[..., 0]], axis=-1)
 
 
-def _unit_velocity(velocities: FloatArray, v_eps: float) -> FloatArray:
-    speed = np.linalg.norm(velocities, axis=-1, keepdims=True)
-    return np.where(speed > v_eps, velocities / np.where(speed > 0.0, speed, 1.0), 0.0)
-
-
-def braking_part(velocities: ArrayLike, forces: ArrayLike, *, v_eps: float = 0.0) -> FloatArray:
-    """The part of each force a brake can give, knowing only the velocity (point 1 above).
-
-    ``F - max(0, F . v_hat) v_hat``: the projection onto the braking half-plane ``F . v <= 0``;
-    a robot at rest (``|v| <= v_eps``) keeps its whole force (static friction holds it).
-
-    Parameters
-    ----------
-    velocities, forces : array-like, shape (..., 2)
-        Robot velocities (m/s) and forces (N), in one common frame.
-    v_eps : float, keyword-only
-        Rest speed, m/s.
-
-    Returns
-    -------
-    ndarray, shape (..., 2)
-        The achievable part, N.
-    """
-    v = np.asarray(velocities, dtype=float)
-    f = np.asarray(forces, dtype=float)
-    u = _unit_velocity(v, v_eps)
-    along = np.maximum(np.sum(f * u, axis=-1, keepdims=True), 0.0)
-    return np.asarray(f - along * u)
-
-
-def compensation_direction(
-    r_re: ArrayLike, velocities: ArrayLike, sign: float, *, v_eps: float = 0.0
-) -> tuple[FloatArray, FloatArray]:
-    """Each robot's best braking direction for a moment of sign ``sign``, and its capacity.
-
-    The unit vector ``d_i`` maximising ``sign * d_i . p_i`` over the braking half-plane
-    ``d . v_i <= 0`` (:func:`moment_arm`): ``sign p_i / |p_i|`` when that already brakes (or the
-    robot is at rest), else the part of ``sign p_i`` across the motion. The capacity
-    ``c_i = sign d_i . p_i >= 0`` (m) is the moment per newton the robot can add.
-
-    Parameters
-    ----------
-    r_re : array-like, shape (n, 2)
-        Lever arms, m.
-    velocities : array-like, shape (n, 2)
-        Robot velocities, same frame, m/s.
-    sign : float
-        Sign of the moment wanted (+1 counter-clockwise, -1 clockwise, 0 none).
-    v_eps : float, keyword-only
-        Rest speed, m/s.
-
-    Returns
-    -------
-    directions : ndarray, shape (n, 2)
-        ``d_i`` (zero rows where the capacity is 0).
-    capacity : ndarray, shape (n,)
-        ``c_i``, m.
-    """
-    s = float(np.sign(sign))
-    g = s * moment_arm(r_re)
-    u = _unit_velocity(np.asarray(velocities, dtype=float), v_eps)
-    along = np.maximum(np.sum(g * u, axis=-1, keepdims=True), 0.0)
-    g = g - along * u
-    norm = np.linalg.norm(g, axis=-1)
-    # Below this the direction is rounding noise (a lever arm parallel to the wrong-way motion).
-    ok = norm > 1e-12 * (1.0 + np.linalg.norm(np.asarray(r_re, dtype=float), axis=-1))
-    d = np.where(ok[..., None], g / np.where(ok, norm, 1.0)[..., None], 0.0)
-    return np.asarray(d), np.asarray(np.where(ok, norm, 0.0))
-
-
-def capacity_compensation(
+def signed_compensation(
     r_re: ArrayLike, velocities: ArrayLike, virtual_forces: ArrayLike, *, v_eps: float = 0.0
-) -> tuple[FloatArray, float]:
-    """Every robot's planned force: its achievable part plus its share of the missing moment.
+) -> FloatArray:
+    """Each robot's compensating force: the paper's share, with the missing moment's sign.
 
-    With ``B_i`` the braking part (:func:`braking_part`) of ``F_i``, the missing moment is
-    ``N = sum_i p_i . (F_i - B_i)``; every robot with capacity ``c_i > 0`` adds the same force
-    magnitude ``|N| / sum_j c_j`` along its direction ``d_i`` (:func:`compensation_direction`),
-    so the planned forces ``G_i = B_i + |N| d_i / sum_j c_j`` stay in their braking half-planes
-    and give exactly the moment of the virtual forces, ``sum_i p_i . G_i = sum_i p_i . F_i``,
-    whenever some robot has capacity.
+    Eqs. 18–23 as in the paper (who cannot generate its force, the missing moment ``N_un``, the
+    share ``|F_v^*| = |N_un| / sum |r_re_i|`` over the able robots); then every able robot with
+    ``|r_re| > 0`` pushes ``sgn(N_un) |F_v^*| p_k / |p_k|`` (:func:`moment_arm`), perpendicular
+    to its lever arm, instead of eqs. 26–27's signs from its own virtual force. The moments add
+    up to ``N_un`` exactly whenever some able robot has a lever arm.
 
     Parameters
     ----------
     r_re, velocities, virtual_forces : array-like, shape (n, 2)
-        Lever arms (m), velocities (m/s) and virtual forces of eq. 16 (N), in one frame.
+        Lever arms (m), robot velocities (m/s) and virtual forces of eq. 16 (N), object frame.
     v_eps : float, keyword-only
-        Rest speed, m/s.
+        Rest speed, m/s (see :func:`passivebot.control.paper.cannot_generate`).
 
     Returns
     -------
-    planned : ndarray, shape (n, 2)
-        ``G_i``, N.
-    missing : float
-        ``N``, N m.
+    ndarray, shape (n, 2)
+        Compensation, object frame, N.
     """
     r = check_array("r_re", r_re, last=(2,))
     v = check_array("velocities", velocities, last=(2,))
@@ -175,13 +101,14 @@ def capacity_compensation(
             f"r_re, velocities, virtual_forces: must all have shape (n, 2), got {r.shape}, {v.shape}, {f.shape}"
         )
     check_positive("v_eps", v_eps, allow_zero=True)
-    base = braking_part(v, f, v_eps=v_eps)
-    missing = float(np.sum((f - base) * moment_arm(r)))
-    d, cap = compensation_direction(r, v, missing, v_eps=v_eps)
-    total = float(np.sum(cap))
-    if total <= 0.0 or missing == 0.0:
-        return base, missing
-    return np.asarray(base + (abs(missing) / total) * d), missing
+    unable = cannot_generate(v, f, v_eps=v_eps)
+    n_un = missing_moment(r, unachievable_force(f, unable))
+    share = share_magnitude(n_un, r, unable)
+    p = moment_arm(r)
+    arm = np.linalg.norm(p, axis=-1)
+    takes = ~unable & (arm > 0.0)
+    unit = p / np.where(arm > 0.0, arm, 1.0)[..., None]
+    return np.asarray(np.where(takes[..., None], (share * math.copysign(1.0, n_un) if n_un else 0.0) * unit, 0.0))
 
 
 def _nearest_on_polygon(poly: FloatArray, target: FloatArray) -> FloatArray:
@@ -287,12 +214,14 @@ def moment_weighted_projection(polygon: ArrayLike, target: ArrayLike, arm: Array
 
 
 class CapacityController(RobotController):
-    """Ours: :func:`capacity_compensation` planned from this robot's estimate, realised on its
-    exact polygon by :func:`moment_weighted_projection` with :attr:`moment_priority`."""
+    """Ours: eq. 30 with :func:`signed_compensation`, realised on the robot's own exact polygon by
+    :func:`moment_weighted_projection` with :attr:`moment_priority` (module docstring)."""
 
     name = "capacity"
     #: Weight of the moment in the realisation (0: eq. 10's nearest point, inf: exact moment).
-    moment_priority: ClassVar[float] = math.inf
+    #: 10 measured best overall on the paper path (inf: smaller heading error, larger lateral
+    #: error and more human work; see the report).
+    moment_priority: ClassVar[float] = 10.0
 
     def __init__(self, plan: Plan, index: int) -> None:
         super().__init__(plan, index)
@@ -310,15 +239,15 @@ class CapacityController(RobotController):
         return poly
 
     def virtual_force_world(self, est: ObjectEstimate, ref: Reference, obs: RobotObservation) -> FloatArray:
-        """This robot's planned force ``G_k``, world frame."""
+        """Eq. 30 with :func:`signed_compensation` in place of eqs. 24–27."""
         forces = self.all_virtual_forces(est, ref)
-        planned, _ = capacity_compensation(
+        comp = signed_compensation(
             self.plan.r_re,
             object_frame(est.heading, est.robot_velocities),
             object_frame(est.heading, forces),
             v_eps=self.plan.v_eps,
         )
-        return world_frame(est.heading, planned[self.index])
+        return np.asarray(forces[self.index] + world_frame(est.heading, comp[self.index]))
 
     def brake_target(self, force_robot: FloatArray, obs: RobotObservation, est: ObjectEstimate) -> FloatArray:
         """Keep the planned moment on the exact polygon of this robot's current motion."""
