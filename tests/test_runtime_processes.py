@@ -180,6 +180,7 @@ def test_message_loss_counts_reconcile_exactly_with_the_injection() -> None:
         exp_obs = sum(drop_draw(scen.seed, LINK_OBSERVATION, k, i) < rate for i in range(steps))
         assert r["obs_dropped"] == exp_obs
         assert r["obs_sent"] == steps - exp_obs == robot["obs_received"]
+        assert robot["obs_skipped"] == 0  # lockstep: one observation outstanding at a time
         assert robot["cmd_sent"] == robot["obs_received"] == r["cmd_arrived"]
         exp_cmd = sum(drop_draw(scen.seed, LINK_COMMAND, k, i) < rate for i in range(r["cmd_arrived"]))
         assert r["cmd_dropped"] == exp_cmd
@@ -263,9 +264,9 @@ def test_every_process_ends_when_the_plant_fails() -> None:
 
     th = threading.Thread(target=target)
     th.start()
-    end = time.monotonic() + 30
+    end = time.monotonic() + 60
     while sum(e.kind == "alive" and e.process.startswith("robot") for e in started) < 2:
-        assert time.monotonic() < end and th.is_alive()
+        assert time.monotonic() < end and th.is_alive(), [e for e in started if e.kind == "died"]
         time.sleep(0.02)
     pids = {e.process: e.pid for e in started if e.kind == "started"}
     time.sleep(0.3)

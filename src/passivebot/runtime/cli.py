@@ -50,7 +50,8 @@ def runtime_command(
         float, typer.Option("--deadline", metavar="S", help="Lockstep: longest wait for one step's commands, s.")
     ] = 1.0,
     duration: Annotated[
-        float | None, typer.Option("--duration", "-d", metavar="S", help="Override the scenario's duration, s.")
+        float | None,
+        typer.Option("--duration", metavar="SECONDS", help="Override the scenario's duration, s.", min=0.0),
     ] = None,
     set_: Annotated[
         list[str] | None,

@@ -4,7 +4,8 @@ The node subscribes to robot ``K``'s sensor key only, answers each observation w
 command on robot ``K``'s command key, reports its state on its status key, and holds a
 liveliness token while it runs. It never sees another robot's messages.
 
-Every input is checked: an undecodable message is counted and ignored (there is no step to
+When observations queue up (a busy host), only the newest is answered; the others are counted
+as skipped. Every input is checked: an undecodable message is counted and ignored (there is no step to
 answer); an observation for another robot, an old one (``step`` not newer than the last
 answered, or older than ``max_obs_age`` on the wall clock), or one holding a non-finite number
 is answered with the controller's safe output (brakes released) flagged ``safe``, and a
@@ -74,6 +75,7 @@ class RobotNode:
             "obs_received": 0,
             "obs_undecodable": 0,
             "obs_stale": 0,
+            "obs_skipped": 0,
             "obs_nonfinite": 0,
             "controller_errors": 0,
             "cmd_sent": 0,
@@ -184,6 +186,16 @@ class RobotNode:
                         self._status("ready")
                         last_ready = now
                     continue
+                # Behind (free-running on a busy host)? Act on the newest observation only: an
+                # answer to an older one would reach the brakes later than it is useful.
+                while True:
+                    try:
+                        newer = self._inbox.get_nowait()
+                    except queue.Empty:
+                        break
+                    self.counters["obs_received"] += 1
+                    self.counters["obs_skipped"] += 1
+                    data, received = newer
                 cmd = self.handle(data, received)
                 if cmd is not None:
                     self._cmd_pub.put(encode(cmd))
