@@ -337,3 +337,15 @@ def test_moment_weighted_projection_spans_eq10_to_the_exact_moment() -> None:
         exact = moment_weighted_projection(poly, target, arm, math.inf)
         np.testing.assert_allclose(exact, moment_preserving_projection(poly, target, arm))
         assert abs((far - exact) @ arm) <= 1e-3 * (1 + abs(exact @ arm))
+
+
+def test_the_control_layer_never_imports_the_plant() -> None:
+    import ast
+    import subprocess
+    import sys
+
+    code = "import sys, passivebot.control; print(sorted(m for m in sys.modules if m.startswith('passivebot.')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    loaded = ast.literal_eval(out)
+    assert "passivebot.control" in loaded
+    assert not [m for m in loaded if m.startswith(("passivebot.plant", "passivebot.sim", "passivebot.plotting"))]
