@@ -6,11 +6,13 @@ Two changes to Section IV, each measured (see the report and ``tests/test_contro
    the compensation's components from the receiving robot's own virtual force, not from the
    missing moment, so the compensation can add moment of the wrong sign. Measured on the paper
    path, from robot 0's estimate at every control step with a missing moment: side by side
-   (Fig. 8) the paper's compensation has the right sign 99.7 % of the time, one behind the
-   other only 15 %. We keep the paper's test (eqs. 18–20), missing moment (eq. 21) and equal
-   share (eqs. 22–23), and push every able robot perpendicular to its lever arm (the direction
-   whose component magnitudes eq. 28 gives) with the sign of the missing moment, so the able
-   robots together give exactly ``N_un``.
+   (Fig. 8) the paper's compensation has the right sign 99.7 % of the time (wrong 0.3 %); one
+   behind the other, right 15 %, wrong 10 %, and 75 % none at all (both robots unable, which
+   no sharing rule can fix: there the realisation below does the work). We keep the paper's
+   test (eqs. 18–20), missing moment (eq. 21) and equal share (eqs. 22–23), and push every
+   able robot perpendicular to its lever arm (the direction whose component magnitudes eq. 28
+   gives) with the sign of the missing moment, so the able robots together give exactly
+   ``N_un``.
 2. **The realisation** (:func:`moment_weighted_projection`). Each robot knows its own exact
    feasible polygon (its own wheel speeds). Eq. 10 takes the polygon point nearest to the
    virtual force, which trades moment about the representative point for force as readily as
@@ -19,9 +21,12 @@ Two changes to Section IV, each measured (see the report and ``tests/test_contro
    it when its polygon allows. This uses the robot's remaining brake capacity, the paper's own
    future work, without knowing the other robots' yaw (which no robot can observe).
 
+Measured on the paper path (1 kHz plant and control, a human pushing along the object's axis
+for 0.3 m/s): side by side the rms heading error falls from 0.56° (paper) to 0.47° with 5 %
+less human work; one behind the other from 2.07° to 1.20° (max 5.8° to 3.8°) for 2.6 % more
+human work (turning that arrangement takes lateral brake force, which costs braking).
 A first design (the part of each force a brake can give under a half-plane model, shares by
-capacity) was measured worse than the paper when the robots are one behind the other, and is
-not shipped.
+capacity) was measured worse than the paper one behind the other, and is not shipped.
 """
 
 from __future__ import annotations
