@@ -14,6 +14,7 @@ itself, the human keeps full control of the object, and no stale estimate is act
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -70,7 +71,7 @@ class ControlOutput:
     feasible: bool
 
 
-class RobotController:
+class RobotController(ABC):
     """Base class: one robot's controller, driven by its own observations only.
 
     Parameters
@@ -174,9 +175,9 @@ class RobotController:
             return self.safe_output()
         return self._allocate(force_world, est, obs)
 
+    @abstractmethod
     def virtual_force_world(self, est: ObjectEstimate, ref: Reference, obs: RobotObservation) -> FloatArray:
         """This robot's final virtual force, world frame, shape (2,), N (the algorithm)."""
-        raise NotImplementedError
 
     def brake_target(self, force_robot: FloatArray, obs: RobotObservation, est: ObjectEstimate) -> FloatArray:
         """The force handed to the allocation, robot frame; the paper hands the virtual force itself."""
