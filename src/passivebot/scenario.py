@@ -664,6 +664,25 @@ def _construct_unique_mapping(loader: _UniqueKeyLoader, node: yaml.MappingNode, 
 _UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique_mapping)
 
 
+#: No scenario needs more; a deeper tree is refused before pydantic walks it recursively.
+_MAX_DEPTH = 32
+
+
+def _depth(node: Any) -> int:
+    """Nesting depth of a YAML tree (a scalar is 0), without recursion."""
+    deepest, stack = 0, [(node, 0)]
+    while stack:
+        item, d = stack.pop()
+        deepest = max(deepest, d)
+        if d > _MAX_DEPTH:
+            break
+        if isinstance(item, Mapping):
+            stack.extend((v, d + 1) for v in item.values())
+        elif isinstance(item, list | tuple):
+            stack.extend((v, d + 1) for v in item)
+    return deepest
+
+
 def _parse_yaml(text: str, source: str) -> Any:
     if not text.strip():
         raise ScenarioError([f"{source}: file is empty"])
@@ -672,8 +691,15 @@ def _parse_yaml(text: str, source: str) -> Any:
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         problem = getattr(exc, "problem", None) or str(exc)
+        if isinstance(exc, yaml.reader.ReaderError):  # its str() spans lines: keep one
+            problem = f"unacceptable character #x{exc.character:04x} at byte {exc.position}"
+        problem = " ".join(str(problem).split())
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         raise ScenarioError([f"{source}: YAML syntax error{where}: {problem}"]) from None
+    except RecursionError:  # PyYAML's composer recurses once per nesting level
+        raise ScenarioError([f"{source}: nested too deeply (more than about {_MAX_DEPTH} levels)"]) from None
+    if _depth(data) > _MAX_DEPTH:
+        raise ScenarioError([f"{source}: nested too deeply (more than {_MAX_DEPTH} levels)"])
     if data is None:
         raise ScenarioError([f"{source}: file is empty"])
     if not isinstance(data, Mapping):
