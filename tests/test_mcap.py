@@ -1,4 +1,8 @@
-"""MCAP logs: the Result reads back bit for bit, the scene is what was drawn, raw runtime messages."""
+"""MCAP logs: the Result reads back bit for bit, the scene is what was drawn.
+
+The runtime plant's log (raw messages too) is checked in ``test_runtime_processes.py``, on a run
+that test file makes anyway.
+"""
 
 from __future__ import annotations
 
@@ -114,18 +118,3 @@ def test_cli_run_mcap_writes_the_same_result_as_simulate(tmp_path: Path) -> None
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
     assert_same(read_mcap_result(tmp_path / "cli.mcap"), result())
-
-
-def test_runtime_plant_logs_raw_messages_and_the_same_result(tmp_path: Path) -> None:
-    pytest.importorskip("zenoh")
-    from passivebot.runtime.supervisor import run_runtime
-
-    run = run_runtime(scenario(), mcap=tmp_path / "rt.mcap")
-    path = tmp_path / "rt.mcap"
-    assert_same(read_mcap_result(path), run.result)
-    assert_same(run.result, result())  # lockstep: the in-process run, bit for bit
-    topics = mcap_topics(path)
-    for k, r in enumerate(run.stats["robots"]):
-        assert topics[f"/robot{k}/sensors"] == r["obs_sent"]
-        assert topics[f"/robot{k}/command"] == r["cmd_arrived"]
-    assert topics[SCENE_TOPIC] == len(run.result.t)

@@ -12,9 +12,11 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from functools import cache
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,6 +34,7 @@ from passivebot.sim import simulate  # noqa: E402
 
 FAST = {"dt": 0.01, "control_period": 0.02, "record_rate": 25.0, "human.speed": 0.6}
 PERIOD = FAST["control_period"]
+MCAP_DIR = Path(tempfile.mkdtemp(prefix="passivebot-test-mcap-"))
 
 
 def paper(duration: float) -> Scenario:
@@ -56,7 +59,8 @@ def lockstep_run() -> tuple[RuntimeRun, list[Any]]:
     box: dict[str, Any] = {}
 
     def target() -> None:
-        box["run"] = run_runtime(paper(3.0))
+        # The plant also writes its MCAP log here (checked below, when mcap is installed).
+        box["run"] = run_runtime(paper(3.0), mcap=MCAP_DIR / "lockstep.mcap")
 
     th = threading.Thread(target=target)
     th.start()
@@ -64,8 +68,9 @@ def lockstep_run() -> tuple[RuntimeRun, list[Any]]:
     while th.is_alive():
         for child in me.children(recursive=True):
             try:
-                seen.extend((child.pid, c) for c in child.net_connections(kind="inet"))
-            except psutil.Error:
+                if any("passivebot.runtime" in part for part in child.cmdline()):
+                    seen.extend((child.pid, c) for c in child.net_connections(kind="inet"))
+            except psutil.Error:  # it ended between the listing and the look
                 pass
         time.sleep(0.05)
     th.join()
@@ -91,7 +96,7 @@ def test_only_loopback_sockets_and_each_robot_declares_only_its_own_keys() -> No
     run, seen = lockstep_run()
     pids = set(all_pids(run))
     # Sockets of the plant and of both robots were observed while the run went on.
-    assert {pid for pid, _ in seen} == pids
+    assert {pid for pid, _ in seen} == pids, (seen, run.pids)
     listening = [c for _, c in seen if c.status == psutil.CONN_LISTEN]
     assert listening, "the plant listens"
     for pid, c in seen:
@@ -101,7 +106,7 @@ def test_only_loopback_sockets_and_each_robot_declares_only_its_own_keys() -> No
             assert c.raddr.ip == "127.0.0.1", (pid, c)
     # Only the plant listens (robots only connect).
     plant_pid = run.pids["plant"][0]
-    assert {pid for pid, c in seen if c.status == psutil.CONN_LISTEN} == {plant_pid}
+    assert {pid for pid, c in seen if c.status == psutil.CONN_LISTEN} == {plant_pid}, (seen, run.pids)
     keys = run.config.keys
     assert len(run.statuses) == 2
     for st in run.statuses.values():
@@ -109,6 +114,24 @@ def test_only_loopback_sockets_and_each_robot_declares_only_its_own_keys() -> No
         assert st.subscriptions == (keys.sensors(k),)
         assert st.publications == (keys.command(k), keys.status(k))
         assert st.pid in run.pids[f"robot {k}"] and st.state == "stopped"
+
+
+def test_the_plant_logs_raw_messages_and_the_same_result_to_mcap() -> None:
+    pytest.importorskip("mcap")
+    pytest.importorskip("foxglove")
+    from passivebot.runtime.mcap_log import SCENE_TOPIC, mcap_topics, read_mcap_result
+
+    run, _ = lockstep_run()
+    path = MCAP_DIR / "lockstep.mcap"
+    back = read_mcap_result(path)
+    for name in ARRAY_FIELDS:
+        np.testing.assert_array_equal(getattr(back, name), getattr(run.result, name), err_msg=name, strict=True)
+    assert back.metrics == run.result.metrics
+    topics = mcap_topics(path)
+    for k, r in enumerate(run.stats["robots"]):
+        assert topics[f"/robot{k}/sensors"] == r["obs_sent"] > 0
+        assert topics[f"/robot{k}/command"] == r["cmd_arrived"] > 0
+    assert topics[SCENE_TOPIC] == len(run.result.t)
 
 
 def test_every_process_ends_after_success() -> None:
@@ -278,7 +301,8 @@ def test_every_process_ends_when_the_plant_fails() -> None:
     assert len(pids) == 3 and all(gone(p) for p in pids.values() if p is not None)
 
 
-def test_every_process_ends_on_ctrl_c_of_the_supervisor() -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
+def test_every_process_ends_on_ctrl_c_of_the_supervisor(sig: signal.Signals) -> None:
     args = ["-m", "passivebot", "runtime", "paper", "--duration", "30"]
     for key, val in FAST.items():
         args += ["--set", f"{key}={val}"]
@@ -291,7 +315,7 @@ def test_every_process_ends_on_ctrl_c_of_the_supervisor() -> None:
             children = psutil.Process(sup.pid).children(recursive=True)
             time.sleep(0.05)
         time.sleep(1.0)  # the run is under way
-        sup.send_signal(signal.SIGINT)
+        sup.send_signal(sig)
         _, err = sup.communicate(timeout=30)
         assert sup.returncode == 130, err
         assert err.decode().strip().splitlines()[-1] == "error: interrupted"

@@ -8,7 +8,9 @@ with status 2 and one ``error:`` line.
 # No ``from __future__ import annotations``: typer reads these annotations at registration.
 
 import json
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -90,19 +92,29 @@ def runtime_command(
         if e.kind in ("died", "killed", "restarted"):
             sys.stderr.write(f"runtime: {e.process} {e.kind} (pid {e.pid}) {e.detail}\n")
 
+    def interrupt(*_: Any) -> None:
+        raise KeyboardInterrupt  # SIGTERM ends the nodes as Ctrl-C does
+
     name = controller or scen.controller.name
     mode_: Mode = "free" if mode == "free" else "lockstep"
     workdir = None if out is None else out / "processes"
-    run = run_runtime(
-        scen,
-        name,
-        mode=mode_,
-        faults=specs,
-        workdir=workdir,
-        mcap=mcap,
-        deadline=deadline,
-        on_event=report,
+    previous = (
+        signal.signal(signal.SIGTERM, interrupt) if threading.current_thread() is threading.main_thread() else None
     )
+    try:
+        run = run_runtime(
+            scen,
+            name,
+            mode=mode_,
+            faults=specs,
+            workdir=workdir,
+            mcap=mcap,
+            deadline=deadline,
+            on_event=report,
+        )
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     metrics = {name: runtime_metrics(run)}
     if as_json:
         sys.stdout.write(core.metrics_json(metrics) + "\n")
