@@ -2,6 +2,7 @@
 
 Modules: :mod:`~passivebot.runtime.messages` (the versioned msgpack schema),
 :mod:`~passivebot.runtime.transport` (Zenoh on loopback, key expressions),
+:mod:`~passivebot.runtime.config` (the run's wiring, handed to every node),
 :mod:`~passivebot.runtime.robot_node`, :mod:`~passivebot.runtime.plant_node`,
 :mod:`~passivebot.runtime.supervisor` (:func:`run_runtime`),
 :mod:`~passivebot.runtime.watchdog` (the plant-side safe state),
