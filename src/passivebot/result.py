@@ -278,14 +278,17 @@ def load_result(directory: str | os.PathLike[str]) -> Result:
     try:
         with np.load(d / _ARRAYS, allow_pickle=False) as npz:
             arrays = {name: npz[name] for name in npz.files}
-    except (OSError, ValueError) as exc:
-        raise ResultError(f"{d / _ARRAYS}: unreadable ({exc})") from None
+    except Exception as exc:  # zipfile, zlib, EOF and format errors alike: all mean "unreadable"
+        raise ResultError(f"{d / _ARRAYS}: unreadable ({type(exc).__name__}: {_first_line(exc)})") from None
     missing = [name for name in ARRAY_FIELDS if name not in arrays]
     if missing:
         raise ResultError(f"{d / _ARRAYS}: missing arrays {', '.join(missing)}")
-    for key in ("version", "controller", "seed", "scenario", "metrics"):
+    _check_arrays(d / _ARRAYS, arrays)
+    for key, kind in (("version", str), ("controller", str), ("seed", int), ("scenario", dict), ("metrics", dict)):
         if key not in meta:
             raise ResultError(f"{d / _META}: missing key {key!r}")
+        if not isinstance(meta[key], kind) or isinstance(meta[key], bool):
+            raise ResultError(f"{d / _META}: {key} must be a {kind.__name__}, got {meta[key]!r}")
     return Result(
         **{name: arrays[name] for name in ARRAY_FIELDS},
         controller=str(meta["controller"]),
@@ -294,6 +297,60 @@ def load_result(directory: str | os.PathLike[str]) -> Result:
         version=str(meta["version"]),
         metrics=meta["metrics"],
     )
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else "no details"
+
+
+def _expected_shapes(t: int, n: int, k: int, c: int, p: int) -> dict[str, tuple[int, ...]]:
+    """The shape of every array field for ``t`` samples, ``n`` robots, ``k`` wheels,
+    ``c`` control steps and ``p`` path samples (the table of the :class:`Result` docstring)."""
+    return {
+        "t": (t,),
+        "object_pose": (t, 3),
+        "robot_pose": (t, n, 3),
+        "wheel_speeds": (t, n, k),
+        "brake_commands": (t, n, k),
+        "brake_torques": (t, n, k),
+        "human_force": (t, 2),
+        "kinetic_energy": (t,),
+        "human_work": (t,),
+        "dissipation": (t,),
+        "desired_pose": (t, 3),
+        "progress": (t,),
+        "position_error": (t,),
+        "lateral_error": (t,),
+        "orientation_error": (t,),
+        "virtual_force": (t, n, 2),
+        "brake_force": (t, n, 2),
+        "assist_force": (t, n, 2),
+        "feasible": (t, n),
+        "control_feasible": (c, n),
+        "path_points": (p, 2),
+        "attachments": (n, 2),
+        "max_brake_torque": (n,),
+    }
+
+
+def _check_arrays(where: Path, arrays: dict[str, NDArray[Any]]) -> None:
+    """Refuse arrays that do not belong together (a spliced or hand-edited file): every shape
+    must match the one table, floats must be float64 and the flags bool."""
+    for name in ARRAY_FIELDS:
+        a = arrays[name]
+        want = np.bool_ if name in ("feasible", "control_feasible") else np.float64
+        if a.dtype != want:
+            raise ResultError(f"{where}: {name} must have dtype {np.dtype(want)}, got {a.dtype}")
+    att, ws, cf, pp = arrays["attachments"], arrays["wheel_speeds"], arrays["control_feasible"], arrays["path_points"]
+    if arrays["t"].ndim != 1 or att.ndim != 2 or ws.ndim != 3 or cf.ndim != 2 or pp.ndim != 2:
+        raise ResultError(f"{where}: t, attachments, wheel_speeds, control_feasible or path_points has the wrong rank")
+    if arrays["t"].shape[0] == 0:
+        raise ResultError(f"{where}: t is empty (no samples)")
+    expected = _expected_shapes(arrays["t"].shape[0], att.shape[0], ws.shape[2], cf.shape[0], pp.shape[0])
+    for name, shape in expected.items():
+        if arrays[name].shape != shape:
+            raise ResultError(f"{where}: {name} must have shape {shape}, got {arrays[name].shape}")
 
 
 def compute_metrics(
