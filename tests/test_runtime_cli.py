@@ -12,6 +12,7 @@ pytest.importorskip("zenoh")
 
 from passivebot.cli import app
 from passivebot.result import load_result
+from passivebot.runtime.transport import free_port
 
 runner = CliRunner()
 FAST = ["--set", "dt=0.01", "--set", "control_period=0.02", "--set", "record_rate=25", "--duration", "1"]
@@ -43,7 +44,9 @@ def test_bad_mode_and_controller_exit_2() -> None:
 
 
 def test_json_has_compares_keys_and_values_plus_runtime_ones(tmp_path: Path) -> None:
-    res = runner.invoke(app, ["runtime", "paper", "--json", "--out", str(tmp_path / "o"), *FAST])
+    sup, plant = free_port(), free_port()
+    ports = f"{sup},{plant}"
+    res = runner.invoke(app, ["runtime", "paper", "--json", "--out", str(tmp_path / "o"), "--ports", ports, *FAST])
     assert res.exit_code == 0, res.stderr
     got = json.loads(res.stdout)
     ref = json.loads(runner.invoke(app, ["compare", "paper", "--json", "--controllers", "distributed", *FAST]).stdout)
@@ -58,7 +61,18 @@ def test_json_has_compares_keys_and_values_plus_runtime_ones(tmp_path: Path) -> 
     assert load_result(out / "result").controller == "distributed"
     doc = json.loads((out / "runtime.json").read_text())
     assert doc["stats"]["mode"] == "lockstep" and len(doc["pids"]) == 3
-    assert (out / "processes" / "config.json").is_file() and (out / "processes" / "plant.log").is_file()
+    assert (out / "processes" / "plant.log").is_file()
+    cfg = json.loads((out / "processes" / "config.json").read_text())
+    assert (cfg["supervisor_endpoint"], cfg["plant_endpoint"]) == (f"tcp/127.0.0.1:{sup}", f"tcp/127.0.0.1:{plant}")
+
+
+@pytest.mark.parametrize("ports", ["7000", "7000,7000", "7000,x", "0,7001", "7000,70000"])
+def test_bad_ports_exit_2(ports: str) -> None:
+    res = runner.invoke(app, ["runtime", "paper", "--ports", ports])
+    assert res.exit_code == 2
+    assert res.stderr.splitlines() == [
+        f"error: --ports: expected two different ports SUP,PLANT in 1..65535, got {ports!r}"
+    ]
 
 
 def test_the_runtime_command_is_listed_in_help() -> None:

@@ -51,6 +51,10 @@ def runtime_command(
     deadline: Annotated[
         float, typer.Option("--deadline", metavar="S", help="Lockstep: longest wait for one step's commands, s.")
     ] = 1.0,
+    ports: Annotated[
+        str | None,
+        typer.Option("--ports", metavar="SUP,PLANT", help="TCP ports on 127.0.0.1 (default: free ones)."),
+    ] = None,
     duration: Annotated[
         float | None,
         typer.Option("--duration", metavar="SECONDS", help="Override the scenario's duration, s.", min=0.0),
@@ -76,6 +80,7 @@ def runtime_command(
         core.parse_controllers(controller)
     if out is not None and out.exists() and not out.is_dir():
         raise core.CliError(f"--out: {out} exists and is not a directory")
+    port_pair = _parse_ports(ports, core.CliError)
     scen = core.load_with_overrides(scenario, duration, set_)
     try:
         plan.check_robots(len(scen.robots))
@@ -111,6 +116,7 @@ def runtime_command(
             mcap=mcap,
             deadline=deadline,
             on_event=report,
+            ports=port_pair,
         )
     finally:
         if previous is not None:
@@ -133,6 +139,19 @@ def runtime_command(
         sys.stderr.write(f"wrote {out}\n")
     if mcap is not None:
         sys.stderr.write(f"wrote {mcap}\n")
+
+
+def _parse_ports(text: str | None, error: type[Exception]) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        pair = tuple(int(p) for p in parts)
+    except ValueError:
+        pair = ()
+    if len(pair) != 2 or not all(0 < p < 65536 for p in pair) or pair[0] == pair[1]:
+        raise error(f"--ports: expected two different ports SUP,PLANT in 1..65535, got {text!r}")
+    return pair[0], pair[1]
 
 
 def register(app: typer.Typer) -> None:

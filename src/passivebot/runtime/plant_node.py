@@ -14,8 +14,9 @@ injection drops it, or the robot is not alive); (3) gathers commands:
 * ``lockstep``: it waits until every robot it sent an observation to has answered that step,
   its answer was dropped, its liveliness token went away, or ``deadline`` (wall clock) passed;
 * ``free``: it takes the newest command that has arrived, and keeps the scenario's control
-  rate in wall-clock time; a command that has not arrived by the next control instant is a
-  deadline miss;
+  rate in wall-clock time; so a command acts one control period after its observation at the
+  earliest, as on a sampled real system, and one that has not arrived by the next control
+  instant is a deadline miss;
 
 (4) feeds them to the watchdog, which gives each robot's applied decision; (5) advances the
 plant to the next control step. At the end it writes ``result.msgpack`` (the Result, lossless),

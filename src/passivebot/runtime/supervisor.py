@@ -156,12 +156,17 @@ class Supervisor:
     watchdog: WatchdogParams = field(default_factory=WatchdogParams)
     on_event: Callable[[SupervisorEvent], None] | None = None
     python: str = sys.executable
+    ports: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         name = self.scenario.controller.name if self.controller is None else self.controller
         if name not in CONTROLLERS:
             raise ValueError(f"controller: must be one of {', '.join(sorted(CONTROLLERS))}, got {name!r}")
         self.controller = name
+        if self.ports is not None:
+            sup, plant = (loopback_endpoint(p) for p in self.ports)  # each checked
+            if sup == plant:
+                raise ValueError(f"ports: the supervisor and the plant need two different ports, got {self.ports!r}")
         if self.mode not in MODES:
             raise ValueError(f"mode: must be one of {', '.join(MODES)}, got {self.mode!r}")
         parse_faults(self.faults).check_robots(len(self.scenario.robots))
@@ -312,10 +317,13 @@ class Supervisor:
 
     def _run(self, workdir: Path) -> RuntimeRun:
         workdir.mkdir(parents=True, exist_ok=True)
-        sup_port = free_port()
-        plant_port = free_port()
-        while plant_port == sup_port:
+        if self.ports is not None:
+            sup_port, plant_port = self.ports
+        else:
+            sup_port = free_port()
             plant_port = free_port()
+            while plant_port == sup_port:
+                plant_port = free_port()
         assert self.controller is not None
         cfg = RunConfig(
             run_id=uuid.uuid4().hex[:12],
@@ -410,6 +418,7 @@ def run_runtime(
     run_timeout: float | None = None,
     watchdog: WatchdogParams | None = None,
     on_event: Callable[[SupervisorEvent], None] | None = None,
+    ports: tuple[int, int] | None = None,
 ) -> RuntimeRun:
     """Run ``scenario`` with one process per robot and a plant process, over Zenoh on loopback.
 
@@ -436,11 +445,13 @@ def run_runtime(
     watchdog : WatchdogParams, optional
     on_event : callable, optional
         Called with each :class:`SupervisorEvent` as it happens.
+    ports : (int, int), optional
+        The supervisor's and the plant's TCP ports on 127.0.0.1 (default: free ones, found at start).
 
     Raises
     ------
     ValueError
-        An unknown controller or mode.
+        An unknown controller or mode, or bad ports.
     passivebot.runtime.faults.FaultSpecError
         A bad fault spec.
     RuntimeFailure
@@ -458,4 +469,5 @@ def run_runtime(
         run_timeout=run_timeout,
         watchdog=watchdog or WatchdogParams(),
         on_event=on_event,
+        ports=ports,
     ).run()
