@@ -54,8 +54,8 @@ def all_pids(run: RuntimeRun) -> list[int]:
 
 @cache
 def lockstep_run() -> tuple[RuntimeRun, list[Any]]:
-    """A fault-free lockstep run, with every socket of every child seen while it ran."""
-    seen: list[Any] = []
+    """A fault-free lockstep run, with every socket of every node seen while it ran."""
+    seen: list[tuple[int | str, Any]] = []
     box: dict[str, Any] = {}
 
     def target() -> None:
@@ -66,6 +66,8 @@ def lockstep_run() -> tuple[RuntimeRun, list[Any]]:
     th.start()
     me = psutil.Process()
     while th.is_alive():
+        # This process is the supervisor: its sockets count too.
+        seen.extend(("supervisor", c) for c in me.net_connections(kind="inet"))
         for child in me.children(recursive=True):
             try:
                 if any("passivebot.runtime" in part for part in child.cmdline()):
@@ -95,8 +97,12 @@ def test_lockstep_equals_in_process_simulation_bit_for_bit() -> None:
 def test_only_loopback_sockets_and_each_robot_declares_only_its_own_keys() -> None:
     run, seen = lockstep_run()
     pids = set(all_pids(run))
-    # Sockets of the plant and of both robots were observed while the run went on.
-    assert {pid for pid, _ in seen} == pids, (seen, run.pids)
+    # Sockets of the supervisor, the plant and both robots were observed while the run went on.
+    assert {pid for pid, _ in seen} == pids | {"supervisor"}, (seen, run.pids)
+    sup_port = int(run.config.supervisor_endpoint.rsplit(":", 1)[1])
+    assert ("127.0.0.1", sup_port) in {
+        (c.laddr.ip, c.laddr.port) for p, c in seen if p == "supervisor" and c.status == psutil.CONN_LISTEN
+    }
     listening = [c for _, c in seen if c.status == psutil.CONN_LISTEN]
     assert listening, "the plant listens"
     for pid, c in seen:
@@ -104,9 +110,9 @@ def test_only_loopback_sockets_and_each_robot_declares_only_its_own_keys() -> No
         assert c.laddr.ip == "127.0.0.1", (pid, c)
         if c.raddr:
             assert c.raddr.ip == "127.0.0.1", (pid, c)
-    # Only the plant listens (robots only connect).
+    # Only the supervisor and the plant listen (robots only connect).
     plant_pid = run.pids["plant"][0]
-    assert {pid for pid, c in seen if c.status == psutil.CONN_LISTEN} == {plant_pid}, (seen, run.pids)
+    assert {pid for pid, c in seen if c.status == psutil.CONN_LISTEN} == {plant_pid, "supervisor"}, (seen, run.pids)
     keys = run.config.keys
     assert len(run.statuses) == 2
     for st in run.statuses.values():
@@ -301,7 +307,10 @@ def test_every_process_ends_when_the_plant_fails() -> None:
     assert len(pids) == 3 and all(gone(p) for p in pids.values() if p is not None)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "sig",
+    [pytest.param(signal.SIGINT, id="SIGINT"), pytest.param(signal.SIGTERM, id="SIGTERM", marks=pytest.mark.slow)],
+)
 def test_every_process_ends_on_ctrl_c_of_the_supervisor(sig: signal.Signals) -> None:
     args = ["-m", "passivebot", "runtime", "paper", "--duration", "30"]
     for key, val in FAST.items():
