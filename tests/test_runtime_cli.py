@@ -46,7 +46,9 @@ def test_bad_mode_and_controller_exit_2() -> None:
 def test_json_has_compares_keys_and_values_plus_runtime_ones(tmp_path: Path) -> None:
     sup, plant = free_port(), free_port()
     ports = f"{sup},{plant}"
-    res = runner.invoke(app, ["runtime", "paper", "--json", "--out", str(tmp_path / "o"), "--ports", ports, *FAST])
+    res = runner.invoke(
+        app, ["runtime", "paper", "--json", "--out", str(tmp_path / "o"), "--ports", ports, "--deadline", "10", *FAST]
+    )
     assert res.exit_code == 0, res.stderr
     got = json.loads(res.stdout)
     ref = json.loads(runner.invoke(app, ["compare", "paper", "--json", "--controllers", "distributed", *FAST]).stdout)

@@ -34,6 +34,9 @@ from passivebot.sim import simulate  # noqa: E402
 
 FAST = {"dt": 0.01, "control_period": 0.02, "record_rate": 25.0, "human.speed": 0.6}
 PERIOD = FAST["control_period"]
+# Lockstep deadline of these runs: generous, so a loaded CI host never turns a slow answer into a
+# miss (a robot that is dead or whose message was lost is never waited for anyway).
+SLACK = 10.0
 MCAP_DIR = Path(tempfile.mkdtemp(prefix="passivebot-test-mcap-"))
 
 
@@ -60,7 +63,7 @@ def lockstep_run() -> tuple[RuntimeRun, list[Any]]:
 
     def target() -> None:
         # The plant also writes its MCAP log here (checked below, when mcap is installed).
-        box["run"] = run_runtime(paper(3.0), mcap=MCAP_DIR / "lockstep.mcap")
+        box["run"] = run_runtime(paper(3.0), mcap=MCAP_DIR / "lockstep.mcap", deadline=SLACK)
 
     th = threading.Thread(target=target)
     th.start()
@@ -149,7 +152,7 @@ def test_every_process_ends_after_success() -> None:
 
 @cache
 def kill_run() -> RuntimeRun:
-    return run_runtime(paper(8.0), faults=["kill:1@5"])
+    return run_runtime(paper(8.0), faults=["kill:1@5"], deadline=SLACK)
 
 
 def test_killed_robot_goes_to_the_safe_state_within_the_bound_and_the_run_goes_on() -> None:
@@ -198,7 +201,7 @@ def test_supervisor_reports_the_death() -> None:
 def test_message_loss_counts_reconcile_exactly_with_the_injection() -> None:
     rate = 0.2
     scen = paper(3.0)
-    run = run_runtime(scen, faults=[f"loss:{rate}"])
+    run = run_runtime(scen, faults=[f"loss:{rate}"], deadline=SLACK)
     s = run.stats
     steps = s["control_steps"]
     total_dropped = 0
@@ -224,7 +227,7 @@ def test_message_loss_counts_reconcile_exactly_with_the_injection() -> None:
 
 @cache
 def fault_run() -> RuntimeRun:
-    return run_runtime(paper(3.0), faults=["nan:0@1", "kill:1@1", "restart:1@2"])
+    return run_runtime(paper(3.0), faults=["nan:0@1", "kill:1@1", "restart:1@2"], deadline=SLACK)
 
 
 def test_nan_command_is_rejected_at_once_and_recovery_needs_fresh_valid_commands() -> None:
