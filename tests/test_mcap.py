@@ -68,7 +68,7 @@ def test_scene_messages_are_foxglove_scene_updates_at_the_sample_times(tmp_path:
     expected = scene_updates(r)
     with open(path, "rb") as fh:
         msgs = [(s, c, m) for s, c, m in make_reader(fh).iter_messages(topics=[SCENE_TOPIC])]
-    assert {s.name for s, _, _ in msgs} == {"foxglove.SceneUpdate"}
+    assert {s.name if s else None for s, _, _ in msgs} == {"foxglove.SceneUpdate"}
     assert {c.message_encoding for _, c, _ in msgs} == {"protobuf"}
     assert [m.log_time for _, _, m in msgs] == [round(t * 1e9) for t in r.t]
     # What the file holds is exactly what was drawn, sample by sample.

@@ -84,7 +84,7 @@ def test_command_round_trip_carries_the_control_output() -> None:
     )
     back = decode(encode(msg), CommandMsg)
     assert back == msg
-    o = back.to_output()  # type: ignore[union-attr]
+    o = back.to_output()
     for name in ("commands", "virtual_force", "brake_force", "assist"):
         np.testing.assert_array_equal(getattr(o, name), getattr(out, name))
     assert o.feasible is True

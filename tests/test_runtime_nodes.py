@@ -87,7 +87,7 @@ def test_a_valid_observation_gets_the_controllers_own_answer(node: RobotNode) ->
     ],
 )
 def test_bad_observations_get_the_safe_output(node: RobotNode, edit: dict[str, object], counter: str) -> None:
-    cmd = answer(node, obs_msg(**edit))
+    cmd = answer(node, obs_msg(**edit))  # type: ignore[arg-type]
     assert cmd.safe and cmd.commands == (0.0, 0.0, 0.0) and not cmd.feasible
     assert node.counters[counter] == 1 and node.counters["safe_outputs"] == 1
 
