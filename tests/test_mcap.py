@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("mcap")
+pytest.importorskip("msgpack")
 pytest.importorskip("foxglove")
 
 from mcap.reader import make_reader

@@ -5,11 +5,14 @@ from __future__ import annotations
 import math
 import struct
 
-import msgpack
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+pytest.importorskip("msgpack")  # the wire schema (extra "runtime")
+
+import msgpack
 
 from passivebot.control import ControlOutput
 from passivebot.observation import RobotObservation

@@ -9,6 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+pytest.importorskip("msgpack")  # the wire schema (extra "runtime")
+
 from passivebot.control import ControlOutput
 from passivebot.runtime.messages import CommandMsg
 from passivebot.runtime.watchdog import SafeBrake, Watchdog, WatchdogParams, safe_brake_commands

@@ -86,10 +86,11 @@ def runtime_command(
         plan.check_robots(len(scen.robots))
     except FaultSpecError as exc:
         raise core.CliError(str(exc)) from None
-    try:
-        import zenoh  # noqa: F401  (checked here for a clear message)
+    try:  # checked here for a clear message
+        import msgpack  # noqa: F401
+        import zenoh  # noqa: F401
     except ImportError:
-        raise core.CliError("runtime: needs eclipse-zenoh (pip install 'passivebot[runtime]')") from None
+        raise core.CliError("runtime: needs eclipse-zenoh and msgpack (pip install 'passivebot[runtime]')") from None
 
     from passivebot.runtime.supervisor import SupervisorEvent, run_runtime, runtime_metrics
 
