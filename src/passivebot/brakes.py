@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -398,17 +399,24 @@ def _robot_cache(robot: OmniRobot) -> dict[str, object]:
             "g": _zero_moment_map(robot),
             "a": a,
             "scale": robot.max_brake_torque / min(robot.radii),
+            "g_rows": tuple(tuple(float(x) for x in row) for row in _zero_moment_map(robot)),
+            "a_rows": tuple(tuple(float(x) for x in row) for row in a),
         }
         robot.__dict__["_brakes_cache"] = cache
     return cache
 
 
-def _allocate_one(robot: OmniRobot, w: FloatArray, fv: FloatArray) -> Allocation:
-    """One three-wheel problem in plain floats: the control-loop path (no array overhead)."""
+def _allocate_one(robot: OmniRobot, w: Sequence[float], fv: Sequence[float]) -> Allocation:
+    """One three-wheel problem in plain floats: the control-loop path (no array overhead).
+
+    ``w`` (3 wheel speeds) and ``fv`` (2 force components) are finite floats. The torque and
+    force products are summed in plain floats: they may differ from numpy's (FMA) matrix
+    products in the last bit.
+    """
     cache = _robot_cache(robot)
     eps = robot.speed_eps
     idx = 0
-    for x in w.tolist():
+    for x in w:
         idx = 3 * idx + (1 if x > eps else 2 if x < -eps else 0)
     face = cache["table"][idx]  # type: ignore[index]
     px, py = float(fv[0]), float(fv[1])
@@ -444,12 +452,14 @@ def _allocate_one(robot: OmniRobot, w: FloatArray, fv: FloatArray) -> Allocation
             if d < best:
                 best, fx, fy = d, qx, qy
         inside = best <= tol * tol
-    g: FloatArray = cache["g"]  # type: ignore[assignment]
-    a: FloatArray = cache["a"]  # type: ignore[assignment]
-    tau = np.minimum(np.maximum(g @ np.array([fx, fy]), face.lo), face.hi) + 0.0
-    force = a @ tau
-    return Allocation(force=force, assist=fv - force, torques=tau, commands=np.abs(tau),
-                      feasible=np.asarray(inside))
+    g: tuple[tuple[float, float], ...] = cache["g_rows"]  # type: ignore[assignment]
+    a: tuple[tuple[float, float, float], ...] = cache["a_rows"]  # type: ignore[assignment]
+    tau = [min(max(gx * fx + gy * fy, lo), hi) + 0.0 for (gx, gy), lo, hi in zip(g, face.lo, face.hi, strict=True)]
+    t0, t1, t2 = tau
+    f0 = a[0][0] * t0 + a[0][1] * t1 + a[0][2] * t2
+    f1 = a[1][0] * t0 + a[1][1] * t1 + a[1][2] * t2
+    return Allocation(force=np.array([f0, f1]), assist=np.array([px - f0, py - f1]), torques=np.array(tau),
+                      commands=np.array([abs(t0), abs(t1), abs(t2)]), feasible=np.asarray(inside))
 
 
 def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: ArrayLike) -> Allocation:
@@ -482,6 +492,20 @@ def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: Ar
     >>> (np.round(a.force, 9) + 0.0).tolist(), (np.round(a.assist, 9) + 0.0).tolist()  # brakes cannot push
     ([0.0, 0.0], [50.0, 0.0])
     """
+    if (
+        type(wheel_speeds) is np.ndarray
+        and type(virtual_force) is np.ndarray
+        and wheel_speeds.shape == (3,)
+        and virtual_force.shape == (2,)
+        and wheel_speeds.dtype == np.float64
+        and virtual_force.dtype == np.float64
+        and type(robot) is OmniRobot
+        and robot.n_wheels == 3
+    ):
+        # The control loop's call (one robot, one force): checks and all in plain floats.
+        wl, fl = wheel_speeds.tolist(), virtual_force.tolist()
+        if all(math.isfinite(x) for x in wl) and math.isfinite(fl[0]) and math.isfinite(fl[1]):
+            return _allocate_one(robot, wl, fl)
     robot = _check_robot(robot)
     w = _check_speeds(robot, wheel_speeds)
     fv = check_array("virtual_force", virtual_force, last=(2,))
@@ -494,7 +518,7 @@ def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: Ar
         ) from None
     k = robot.n_wheels
     if k == 3 and shape == ():
-        return _allocate_one(robot, w, fv)
+        return _allocate_one(robot, w.tolist(), fv.tolist())
     wb = np.broadcast_to(w, (*shape, k)).reshape(-1, k)
     fb = np.broadcast_to(fv, (*shape, 2)).reshape(-1, 2)
     lo, hi = torque_bounds(robot, wb)
