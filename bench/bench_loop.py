@@ -112,17 +112,20 @@ from passivebot.scenario import load_scenario
 from passivebot.sim import simulate
 sc = load_scenario("paper").with_overrides({"path": {"kind": "loop"}, "duration": float(sys.argv[1])})
 res = simulate(sc)
-print(json.dumps({"t": float(res.t[-1]), "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+with open("/proc/self/statm") as f:
+    now = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps({"t": float(res.t[-1]), "rss_mb": peak, "now_mb": now}))
 """
 
 
-def peak_rss_mb(duration: float) -> tuple[float, float]:
-    """(simulated seconds, peak RSS in MB) of a fresh process running ``duration`` s on the loop path."""
+def peak_rss_mb(duration: float) -> tuple[float, float, float]:
+    """(simulated seconds, peak RSS, RSS at the end, MB) of a fresh process running ``duration`` s."""
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
     out = subprocess.run([sys.executable, "-c", _RSS_CHILD, str(duration)], capture_output=True, text=True,
                          env=env, check=True)
     d = json.loads(out.stdout.strip().splitlines()[-1])
-    return float(d["t"]), float(d["rss_mb"])
+    return float(d["t"]), float(d["rss_mb"]), float(d["now_mb"])
 
 
 def run(tiny: bool = False) -> dict[str, float]:
@@ -140,7 +143,11 @@ def run(tiny: bool = False) -> dict[str, float]:
     out["scaling_exponent"] = float(np.polyfit(np.log(ns), np.log(costs), 1)[0])
     out["realtime_factor_paper"] = realtime_factor(0.2 if tiny else None)
     d1, d2 = (0.2, 0.6) if tiny else (20.0, 60.0)
-    (t1, r1), (t2, r2) = peak_rss_mb(d1), peak_rss_mb(d2)
-    out["peak_rss_mb_short"] = r2
-    out["peak_rss_mb_1h"] = r1 + max(0.0, (r2 - r1) / (t2 - t1)) * (3600.0 - t1)
+    (t1, _, e1), (t2, p2, e2) = peak_rss_mb(d1), peak_rss_mb(d2)
+    # What a run keeps grows with its samples: the end-of-run RSS, extrapolated linearly in
+    # time; the start-up peak (imports, compilation) may be higher than a short run's end.
+    growth = max(0.0, (e2 - e1) / (t2 - t1))
+    out["peak_rss_mb_short"] = p2
+    out["rss_growth_mb_per_sim_hour"] = growth * 3600.0
+    out["peak_rss_mb_1h"] = max(p2, e2 + growth * (3600.0 - t2))
     return out
