@@ -28,11 +28,13 @@ def machine() -> dict[str, Any]:
     except OSError:
         pass
     versions = {"python": platform.python_version(), "numpy": np.__version__}
-    for mod in ("scipy", "daqp", "mujoco", "numba", "passivebot"):
+    from importlib.metadata import PackageNotFoundError, version
+
+    for dist in ("scipy", "daqp", "mujoco", "numba", "dask", "pyarrow", "passivebot"):
         try:
-            versions[mod] = str(__import__(mod).__version__)
-        except Exception:  # not installed, or no __version__
-            versions[mod] = "-"
+            versions[dist] = version(dist)
+        except PackageNotFoundError:
+            versions[dist] = "-"
     return {"cpu": cpu, "cores": os.cpu_count() or 1, "platform": platform.platform(), "versions": versions}
 
 
