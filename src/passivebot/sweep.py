@@ -32,6 +32,7 @@ import hashlib
 import itertools
 import json
 import math
+import multiprocessing
 import os
 import re
 import tempfile
@@ -450,7 +451,13 @@ class SweepSummary:
 
 
 def _local_submit(workers: int) -> tuple[Any, Callable[..., Any], Callable[[Iterable[Any]], Iterable[Any]]]:
-    ex = ProcessPoolExecutor(max_workers=workers)
+    # Workers forked from a fresh server process that read OPENBLAS_NUM_THREADS=1 before numpy
+    # loaded (this process may have loaded it already): a multithreaded BLAS on tiny matrices
+    # only oversubscribes the cores the workers share.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["passivebot.sim"])
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
     return ex, ex.submit, as_completed
 
 
