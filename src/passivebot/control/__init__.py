@@ -16,6 +16,7 @@ from passivebot.control.controllers import (
 from passivebot.control.estimation import ObjectEstimate, ObjectEstimator, estimate_object
 from passivebot.control.ours import (
     CapacityController,
+    fault_compensation,
     moment_arm,
     moment_preserving_projection,
     moment_weighted_projection,
@@ -33,13 +34,14 @@ from passivebot.control.paper import (
     unachievable_force,
     world_compensation,
 )
-from passivebot.control.plan import Plan, Reference
+from passivebot.control.plan import DiagnosedFault, Plan, Reference, SpeedLimit
 from passivebot.control.virtual import object_frame, virtual_force, world_frame
 
 __all__ = [
     "CONTROLLERS",
     "CapacityController",
     "ControlOutput",
+    "DiagnosedFault",
     "DistributedController",
     "FreeController",
     "NonDistributedController",
@@ -48,9 +50,11 @@ __all__ = [
     "Plan",
     "Reference",
     "RobotController",
+    "SpeedLimit",
     "cannot_generate",
     "compensation_components",
     "estimate_object",
+    "fault_compensation",
     "feasibility_angle",
     "final_virtual_force",
     "lever_angle",

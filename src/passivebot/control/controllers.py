@@ -173,6 +173,12 @@ class RobotController(ABC):
         if force_world.shape != (2,) or not np.all(np.isfinite(force_world)):
             self.reset()
             return self.safe_output()
+        limit = self.plan.speed_limit
+        if limit is not None:
+            # Above the limit safety wins over tracking: brake against the estimated velocity.
+            braking = limit.braking_force(est.velocity, self.plan.n_robots)
+            if braking is not None:
+                force_world = braking
         return self._allocate(force_world, est, obs)
 
     @abstractmethod

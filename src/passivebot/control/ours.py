@@ -32,6 +32,7 @@ capacity) was measured worse than the paper one behind the other, and is not shi
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
@@ -49,6 +50,7 @@ from passivebot.observation import RobotObservation
 
 __all__ = [
     "CapacityController",
+    "fault_compensation",
     "moment_arm",
     "moment_preserving_projection",
     "moment_weighted_projection",
@@ -114,6 +116,65 @@ def signed_compensation(
     takes = ~unable & (arm > 0.0)
     unit = p / np.where(arm > 0.0, arm, 1.0)[..., None]
     return np.asarray(np.where(takes[..., None], (share * math.copysign(1.0, n_un) if n_un else 0.0) * unit, 0.0))
+
+
+def fault_compensation(
+    r_re: ArrayLike,
+    velocities: ArrayLike,
+    virtual_forces: ArrayLike,
+    faulty: Sequence[int],
+    *,
+    v_eps: float = 0.0,
+) -> FloatArray:
+    """Each robot's share of the moment that robots with a diagnosed brake failure no longer make.
+
+    Every robot runs this on its own estimate, so all agree without messages: the fault is
+    declared in the shared plan. A robot ``j`` with a failed brake is counted as unable (eq. 18
+    false) for its whole virtual force: which part of ``F_v_j`` its remaining brakes can still
+    give depends on its yaw, which no other robot observes (the free joints let it turn by
+    over 90° on the paper path), so the plan assumes none. Its moment ``m_j = F_v_j . p_j``
+    (:func:`moment_arm`, eq. 21's term) is shared like ``N_un`` in :func:`signed_compensation`
+    by the robots without a fault that pass eq. 18: ``(sum m_j) / sum |p_k|`` along ``p_k``.
+    A faulty robot already unable by eq. 18 is in ``N_un`` and is not counted twice.
+
+    Parameters
+    ----------
+    r_re, velocities, virtual_forces : array-like, shape (n, 2)
+        Lever arms (m), robot velocities (m/s) and virtual forces of eq. 16 (N), object frame.
+    faulty : sequence of int
+        Robots with a brake failure in force now.
+    v_eps : float, keyword-only
+        Rest speed of eq. 18, m/s.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        Compensation to add, object frame, N (zero without a fault).
+    """
+    r = check_array("r_re", r_re, last=(2,))
+    v = check_array("velocities", velocities, last=(2,))
+    f = check_array("virtual_forces", virtual_forces, last=(2,))
+    if r.ndim != 2 or v.shape != r.shape or f.shape != r.shape:
+        raise ValueError(
+            f"r_re, velocities, virtual_forces: must all have shape (n, 2), got {r.shape}, {v.shape}, {f.shape}"
+        )
+    n = r.shape[0]
+    failed = np.zeros(n, dtype=bool)
+    for j in faulty:
+        if not 0 <= int(j) < n:
+            raise ValueError(f"faulty: robot indices must lie in [0, {n}), got {j!r}")
+        failed[int(j)] = True
+    p = moment_arm(r)
+    unable = np.asarray(cannot_generate(v, f, v_eps=v_eps), dtype=bool)
+    counted = failed & ~unable
+    missing = float(np.sum(np.einsum("ij,ij->i", f, p)[counted]))
+    arm = np.linalg.norm(p, axis=-1)
+    takes = ~failed & ~unable & (arm > 0.0)
+    total = float(arm[takes].sum())
+    if missing == 0.0 or total == 0.0:
+        return np.zeros((n, 2))
+    unit = p / np.where(arm > 0.0, arm, 1.0)[..., None]
+    return np.asarray(np.where(takes[..., None], (missing / total) * unit, 0.0))
 
 
 def _nearest_on_polygon(poly: FloatArray, target: FloatArray) -> FloatArray:
@@ -244,14 +305,15 @@ class CapacityController(RobotController):
         return poly
 
     def virtual_force_world(self, est: ObjectEstimate, ref: Reference, obs: RobotObservation) -> FloatArray:
-        """Eq. 30 with :func:`signed_compensation` in place of eqs. 24–27."""
+        """Eq. 30 with :func:`signed_compensation` in place of eqs. 24–27, plus the share of the
+        moment a failed brake no longer makes (:func:`fault_compensation`)."""
         forces = self.all_virtual_forces(est, ref)
-        comp = signed_compensation(
-            self.plan.r_re,
-            object_frame(est.heading, est.robot_velocities),
-            object_frame(est.heading, forces),
-            v_eps=self.plan.v_eps,
-        )
+        velocities = object_frame(est.heading, est.robot_velocities)
+        forces_o = object_frame(est.heading, forces)
+        comp = signed_compensation(self.plan.r_re, velocities, forces_o, v_eps=self.plan.v_eps)
+        faulty = sorted({f.robot for f in self.plan.faults if obs.t >= f.at})
+        if faulty:
+            comp = comp + fault_compensation(self.plan.r_re, velocities, forces_o, faulty, v_eps=self.plan.v_eps)
         return np.asarray(forces[self.index] + world_frame(est.heading, comp[self.index]))
 
     def brake_target(self, force_robot: FloatArray, obs: RobotObservation, est: ObjectEstimate) -> FloatArray:

@@ -27,7 +27,7 @@ from passivebot.errors import check_array, check_positive
 from passivebot.kinematics import OmniRobot, world_from_body
 from passivebot.path import OrientationProfile, Path
 
-__all__ = ["HeadingProfile", "Plan", "Reference", "rigid_points", "rigid_velocities"]
+__all__ = ["DiagnosedFault", "HeadingProfile", "Plan", "Reference", "SpeedLimit", "rigid_points", "rigid_velocities"]
 
 FloatArray = NDArray[np.float64]
 
@@ -112,6 +112,78 @@ def _readonly(a: NDArray[Any]) -> NDArray[Any]:
     return a
 
 
+@dataclass(frozen=True)
+class SpeedLimit:
+    """A speed limit the brakes enforce: above ``speed`` every robot brakes the object at a
+    bounded deceleration instead of tracking the path (a passive robot can always slow down).
+
+    Parameters
+    ----------
+    speed : float
+        Limit on the representative point's speed, m/s (> 0).
+    deceleration : float
+        Deceleration the brakes aim for above the limit, m/s² (> 0); the robots together ask
+        for ``mass * deceleration`` against the velocity, so they never brake harder.
+    mass : float
+        Moving mass (object and robots), kg (> 0), from the plan's geometry.
+    """
+
+    speed: float
+    deceleration: float
+    mass: float
+
+    def __post_init__(self) -> None:
+        for name in ("speed", "deceleration", "mass"):
+            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
+
+    def braking_force(self, velocity: ArrayLike, n_robots: int) -> FloatArray | None:
+        """One robot's share of the limiting force, world frame (2,), N; None at or below the limit.
+
+        ``-(mass * deceleration / n) v / |v|``: the n robots together decelerate the moving mass
+        at ``deceleration`` (when every share is feasible).
+        """
+        v = np.asarray(velocity, dtype=float)
+        speed = math.hypot(float(v[0]), float(v[1]))
+        if not speed > self.speed:  # NaN-safe: no limit on a bad estimate
+            return None
+        return np.asarray(-(self.mass * self.deceleration / n_robots) * v / speed)
+
+    def stop_distance(self, initial_speed: float, deceleration: float | None = None) -> float:
+        """Closed form ``(v0² - v_lim²) / (2 a)``: the distance travelled from ``initial_speed``
+        down to the limit at a constant deceleration ``a`` (default :attr:`deceleration`), m."""
+        a = self.deceleration if deceleration is None else check_positive("deceleration", deceleration)
+        v0 = check_positive("initial_speed", initial_speed, allow_zero=True)
+        return max(0.0, (v0 * v0 - self.speed * self.speed) / (2.0 * a))
+
+
+@dataclass(frozen=True)
+class DiagnosedFault:
+    """A brake failure declared in the shared plan (a diagnosed fault, known to every robot).
+
+    Parameters
+    ----------
+    robot, wheel : int
+        Which brake, indices (>= 0).
+    level : float
+        The magnitude it is stuck at, N m (0 = gives nothing).
+    at : float
+        From when, s (>= 0).
+    """
+
+    robot: int
+    wheel: int
+    level: float = 0.0
+    at: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("robot", "wheel"):
+            v = getattr(self, name)
+            if not isinstance(v, int | np.integer) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"{name}: must be an integer >= 0, got {v!r}")
+        object.__setattr__(self, "level", check_positive("level", self.level, allow_zero=True))
+        object.__setattr__(self, "at", check_positive("at", self.at, allow_zero=True))
+
+
 @dataclass(frozen=True, eq=False)
 class Plan:
     """Shared plan: what every robot knows before the run (never another robot's state).
@@ -134,6 +206,10 @@ class Plan:
         Controller period, s (> 0).
     v_eps : float
         Speed at or below which a robot counts as at rest for eq. 18, m/s (>= 0).
+    speed_limit : SpeedLimit or None
+        Enforced by every braking controller (:meth:`RobotController.step`); None: no limit.
+    faults : tuple of DiagnosedFault
+        Brake failures every robot knows of (our controller compensates them).
 
     Raises
     ------
@@ -149,6 +225,8 @@ class Plan:
     orientation: OrientationProfile | HeadingProfile | None = None
     control_period: float = 1e-3
     v_eps: float = 1e-3
+    speed_limit: SpeedLimit | None = None
+    faults: tuple[DiagnosedFault, ...] = ()
 
     def __post_init__(self) -> None:
         robots = tuple(self.robots) if isinstance(self.robots, list | tuple) else None
@@ -170,6 +248,18 @@ class Plan:
         object.__setattr__(self, "kd", as_gain("kd", self.kd))
         object.__setattr__(self, "control_period", check_positive("control_period", self.control_period))
         object.__setattr__(self, "v_eps", check_positive("v_eps", self.v_eps, allow_zero=True))
+        if self.speed_limit is not None and not isinstance(self.speed_limit, SpeedLimit):
+            raise ValueError(f"speed_limit: must be None or a SpeedLimit, got {self.speed_limit!r}")
+        faults = tuple(self.faults) if isinstance(self.faults, list | tuple) else None
+        if faults is None or not all(isinstance(f, DiagnosedFault) for f in faults):
+            raise ValueError(f"faults: must be a tuple of DiagnosedFault, got {self.faults!r}")
+        for f in faults:
+            if f.robot >= len(robots) or f.wheel >= robots[f.robot].n_wheels:
+                raise ValueError(f"faults: no brake (robot={f.robot}, wheel={f.wheel})")
+            if f.level > robots[f.robot].max_brake_torque:
+                tmax = robots[f.robot].max_brake_torque
+                raise ValueError(f"faults: level must be <= tau_max={tmax}, got {f.level!r}")
+        object.__setattr__(self, "faults", faults)
 
     @property
     def n_robots(self) -> int:
