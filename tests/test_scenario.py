@@ -72,7 +72,7 @@ def edited(path: str, value: Any) -> dict[str, Any]:
         (
             "brakes.faults",
             [{"robot": 0, "wheel": 0, "mode": "stuck_zero", "when": 1}],
-            "brakes.faults[0].when: unknown key (valid keys: robot, wheel, mode, value, at)",
+            "brakes.faults[0].when: unknown key (valid keys: robot, wheel, mode, value, at, diagnosed)",
         ),
         ("robots[0].mass", "heavy", "robots[0].mass: must be a number, got 'heavy'"),
         ("robots[0].mass", "12", "robots[0].mass: must be a number, got '12'"),

@@ -285,6 +285,10 @@ class ControllerSpec(_Model):
     kd: NonNegative = 80.0
     # A robot slower than this counts as at rest (able) in the feasibility test of eq. 18, m/s.
     v_eps: NonNegative = 0.001
+    # Safety: above this speed of the representative point (m/s) the brakes slow the object at
+    # max_deceleration (m/s²) instead of tracking (passivebot.control.SpeedLimit); null = none.
+    speed_limit: Positive | None = None
+    max_deceleration: Positive = 1.0
 
 
 class SensorsSpec(_Model):
@@ -294,7 +298,9 @@ class SensorsSpec(_Model):
     free-joint encoders (0 = continuous); ``*_noise_std``: white-noise standard deviations of
     the reported wheel speeds (rad/s), joint angle (rad) and each odometry wheel-angle
     increment (rad, a random-walk drift); ``odometry_radius_error``: relative error of the
-    wheel radius odometry assumes (a systematic drift).
+    wheel radius odometry assumes (a systematic drift); ``encoder_dropout``: probability that
+    a robot's observation at a control step is lost (``valid = False``; the controller then
+    releases its brakes and restarts its estimate).
     """
 
     encoder_counts: Annotated[int, Field(strict=True, ge=0)] = 0
@@ -303,16 +309,23 @@ class SensorsSpec(_Model):
     joint_angle_noise_std: NonNegative = 0.0
     odometry_increment_noise_std: NonNegative = 0.0
     odometry_radius_error: Annotated[float, Field(strict=True, gt=-1)] = 0.0
+    encoder_dropout: Annotated[float, Field(strict=True, ge=0, lt=1)] = 0.0
 
 
 class BrakeFault(_Model):
-    """A brake that fails at time ``at``: it then gives 0 or a fixed torque magnitude."""
+    """A brake that fails at time ``at``: it then gives 0 or a fixed torque magnitude.
+
+    ``diagnosed``: the fault is declared in the shared plan, so every robot knows it (our
+    controller then compensates the moment the failed brake no longer makes); false = an
+    undiagnosed fault that only the plant knows.
+    """
 
     robot: Annotated[int, Field(strict=True, ge=0)]
     wheel: Annotated[int, Field(strict=True, ge=0)]
     mode: Literal["stuck_zero", "stuck_value"]
     value: NonNegative = 0.0
     at: NonNegative = 0.0
+    diagnosed: Annotated[bool, Field(strict=True)] = True
 
 
 class BrakesSpec(_Model):
@@ -870,6 +883,7 @@ def build_plant_params(scenario: Scenario) -> PlantParams:
         joint_angle_noise=s.sensors.joint_angle_noise_std,
         odometry_increment_noise=s.sensors.odometry_increment_noise_std,
         odometry_radius_error=s.sensors.odometry_radius_error,
+        encoder_dropout=s.sensors.encoder_dropout,
     )
     failures = tuple(
         BrakeFailure(robot=f.robot, wheel=f.wheel, mode=f.mode, value=f.value, start_time=f.at) for f in s.brakes.faults
@@ -948,6 +962,15 @@ def build_plan(scenario: Scenario, controller_name: str | None = None, *, path: 
     p = build_path(scenario) if path is None else path
     offset = math.radians(scenario.path.orientation_offset_deg)
     c = scenario.controller
+    limit = None
+    if c.speed_limit is not None:
+        mass = scenario.object.mass + sum(r.mass for r in scenario.robots)
+        limit = control.SpeedLimit(speed=c.speed_limit, deceleration=c.max_deceleration, mass=mass)
+    faults = tuple(
+        control.DiagnosedFault(robot=f.robot, wheel=f.wheel, level=f.value if f.mode == "stuck_value" else 0.0, at=f.at)
+        for f in scenario.brakes.faults
+        if f.diagnosed
+    )
     return control.Plan(
         robots=tuple(_omni_robot(r.layout) for r in scenario.robots),
         attachments=np.array([r.attachment for r in scenario.robots], dtype=float),
@@ -957,6 +980,8 @@ def build_plan(scenario: Scenario, controller_name: str | None = None, *, path: 
         orientation=None if offset == 0.0 else _TangentOffset(p, offset),
         control_period=scenario.control_period,
         v_eps=c.v_eps,
+        speed_limit=limit,
+        faults=faults,
     )
 
 

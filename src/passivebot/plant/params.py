@@ -185,6 +185,9 @@ class SensorParams:
     odometry_radius_error : float
         Relative error of the wheel radius odometry assumes, ``r_assumed = r (1 + e)``
         (a systematic drift); must be > -1.
+    encoder_dropout : float
+        Probability in [0, 1) that one robot's observation is lost at a call of
+        ``Plant.observe`` (reported with ``valid = False``), drawn independently per robot.
     """
 
     encoder_counts: int = 0
@@ -193,6 +196,7 @@ class SensorParams:
     joint_angle_noise: float = 0.0
     odometry_increment_noise: float = 0.0
     odometry_radius_error: float = 0.0
+    encoder_dropout: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("encoder_counts", "joint_encoder_counts"):
@@ -204,6 +208,10 @@ class SensorParams:
         e = self.odometry_radius_error
         if not (isinstance(e, int | float) and math.isfinite(e) and e > -1.0):
             raise ValueError(f"odometry_radius_error: must be a finite number > -1, got {e!r}")
+        d = self.encoder_dropout
+        if not (isinstance(d, int | float) and not isinstance(d, bool) and 0.0 <= d < 1.0):
+            raise ValueError(f"encoder_dropout: must be a number in [0, 1), got {d!r}")
+        object.__setattr__(self, "encoder_dropout", float(d))
 
     @property
     def ideal(self) -> bool:
@@ -215,6 +223,7 @@ class SensorParams:
             and self.joint_angle_noise == 0.0
             and self.odometry_increment_noise == 0.0
             and self.odometry_radius_error == 0.0
+            and self.encoder_dropout == 0.0
         )
 
 

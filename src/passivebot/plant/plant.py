@@ -108,6 +108,7 @@ class Plant:
             params.sensors.wheel_speed_noise > 0
             or params.sensors.joint_angle_noise > 0
             or params.sensors.odometry_increment_noise > 0
+            or params.sensors.encoder_dropout > 0
         )
         if rng is not None and not isinstance(rng, np.random.Generator):
             raise ValueError(f"rng: must be a numpy.random.Generator, got {rng!r}")
@@ -204,6 +205,12 @@ class Plant:
         """
         angles, speeds = self._odo.read_wheels(np.asarray(state.wheel_angles), np.asarray(state.wheel_speeds), self.rng)
         joints = self._odo.read_joints(state.q[3:] - state.q[2], self.rng)
+        drop = self.params.sensors.encoder_dropout
+        if drop > 0.0:
+            assert self.rng is not None
+            valid = self.rng.random(self.model.n) >= drop
+        else:
+            valid = np.ones(self.model.n, dtype=bool)
         return tuple(
             RobotObservation(
                 index=i,
@@ -212,6 +219,7 @@ class Plant:
                 wheel_speeds=_frozen(speeds[i]),
                 joint_angle=float(joints[i]),
                 odometry=_frozen(state.odometry[i]),
+                valid=bool(valid[i]),
             )
             for i in range(self.model.n)
         )
