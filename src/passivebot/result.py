@@ -368,6 +368,8 @@ def compute_metrics(
     control_feasible: ArrayLike,
     completed: bool,
     finish_time: float | None,
+    brake_force: ArrayLike | None = None,
+    moving_mass: float | None = None,
 ) -> dict[str, Any]:
     """Summary numbers of a run, from the recorded arrays.
 
@@ -395,6 +397,10 @@ def compute_metrics(
         Whether the object reached the path end.
     finish_time : float or None
         When it did, s.
+    brake_force : array-like, shape (T, n, 2), optional
+        Each robot's brake force (what its allocation realises), world frame, N.
+    moving_mass : float, optional
+        Mass the brakes decelerate (object and robots), kg.
 
     Returns
     -------
@@ -408,7 +414,9 @@ def compute_metrics(
         ``infeasible_fraction`` = share of control steps where some robot's virtual force
         was infeasible; ``energy_balance_error_J`` = max ``|KE - KE[0] + dissipation -
         human_work|``; ``max_brake_power_W`` = max over samples, robots and wheels of
-        ``tau * phi_dot`` (never positive for a brake, up to rounding).
+        ``tau * phi_dot`` (never positive for a brake, up to rounding);
+        ``peak_brake_deceleration_mps2`` = max over samples of ``|sum_k brake_force_k| /
+        moving_mass`` (None without both).
     """
     tt = np.asarray(t, dtype=float)
     e = np.asarray(position_error, dtype=float)
@@ -421,6 +429,10 @@ def compute_metrics(
     power = np.asarray(brake_torques, dtype=float) * np.asarray(wheel_speeds, dtype=float)
     cf = np.asarray(control_feasible, dtype=bool)
     infeasible = float(np.mean(~np.all(cf, axis=-1))) if cf.shape[0] > 0 else 0.0
+    peak_decel: float | None = None
+    if brake_force is not None and moving_mass is not None:
+        total = np.asarray(brake_force, dtype=float).sum(axis=-2)  # (T, 2): all robots together
+        peak_decel = float(np.max(np.linalg.norm(total, axis=-1))) / float(moving_mass) if total.size else 0.0
     return {
         "rms_position_error_m": float(np.sqrt(np.mean(e**2))),
         "max_position_error_m": float(np.max(e)),
@@ -436,4 +448,5 @@ def compute_metrics(
         "infeasible_fraction": infeasible,
         "energy_balance_error_J": float(np.max(np.abs(ke - ke[0] + diss - work))),
         "max_brake_power_W": float(np.max(power)) if power.size else 0.0,
+        "peak_brake_deceleration_mps2": peak_decel,
     }

@@ -302,6 +302,8 @@ class Simulation:
             control_feasible=cf,
             completed=self.completed,
             finish_time=self.finish_time,
+            brake_force=arrays["brake_force"],
+            moving_mass=scenario.object.mass + sum(r.mass for r in scenario.robots),
         )
         from passivebot import __version__
 

@@ -1,0 +1,110 @@
+"""Measure the effect of plant faults on the paper scenario with every controller.
+
+Prints a Markdown table (for the README): one row per fault and controller with the rms
+position and heading errors, the human's work and peak force, and the finish time. Faults:
+a brake stuck at zero or at a value (robot 0, wheel 0, from the start; undiagnosed, and for
+ours also declared in the plan), a noisy wheel encoder, encoder dropout, odometry drift and
+brake lag.
+
+Usage::
+
+    python tools/fault_table.py            # plant and control at 5 ms (a few minutes on 2 cores)
+    python tools/fault_table.py --full     # the scenario's own 1 ms / 5 ms steps (slower)
+    python tools/fault_table.py --jobs 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny dense steps: threads only cost
+
+STUCK = {"robot": 0, "wheel": 0, "at": 0.0}
+
+#: (label, scenario overrides). The stuck brakes are undiagnosed unless the label says so.
+FAULTS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("none", {}),
+    ("brake stuck at 0", {"brakes.faults": [{**STUCK, "mode": "stuck_zero", "diagnosed": False}]}),
+    ("brake stuck at 0, diagnosed", {"brakes.faults": [{**STUCK, "mode": "stuck_zero", "diagnosed": True}]}),
+    ("brake stuck at 2 N m", {"brakes.faults": [{**STUCK, "mode": "stuck_value", "value": 2.0, "diagnosed": False}]}),
+    (
+        "brake stuck at 2 N m, diagnosed",
+        {"brakes.faults": [{**STUCK, "mode": "stuck_value", "value": 2.0, "diagnosed": True}]},
+    ),
+    ("encoder noise 0.05 rad/s", {"sensors.wheel_speed_noise_std": 0.05}),
+    ("encoder dropout 5 %", {"sensors.encoder_dropout": 0.05}),
+    (
+        "odometry drift (3 % radius, 1e-4 rad/step)",
+        {"sensors.odometry_radius_error": 0.03, "sensors.odometry_increment_noise_std": 1e-4},
+    ),
+    ("brake lag 50 ms", {"brakes.lag": 0.05}),
+)
+
+CONTROLLERS = ("free", "nondistributed", "distributed", "capacity")
+FAST = {"dt": 0.005, "control_period": 0.005, "record_rate": 50.0}
+
+
+def _run(job: tuple[str, str, dict[str, Any], bool]) -> tuple[str, str, dict[str, Any]]:
+    label, controller, overrides, full = job
+    from passivebot.scenario import load_scenario
+    from passivebot.sim import simulate
+
+    scenario = load_scenario("paper")
+    if not full:
+        scenario = scenario.with_overrides(FAST)
+    if overrides:
+        scenario = scenario.with_overrides(overrides)
+    return label, controller, simulate(scenario, controller).metrics
+
+
+def jobs(full: bool) -> list[tuple[str, str, dict[str, Any], bool]]:
+    """Every (fault, controller) run; a diagnosed fault matters to ours only."""
+    out = []
+    for label, overrides in FAULTS:
+        for c in CONTROLLERS:
+            if "diagnosed" in label and c != "capacity":
+                continue
+            out.append((label, c, overrides, full))
+    return out
+
+
+def table(rows: Sequence[tuple[str, str, dict[str, Any]]]) -> str:
+    """The Markdown table of the measured metrics."""
+    lines = [
+        "| fault | controller | rms pos. error (cm) | rms heading error (°) | human work (J) | peak human force (N)"
+        " | finish (s) |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for label, c, m in rows:
+        finish = f"{m['time_to_finish_s']:.1f}" if m["completed"] else "not reached"
+        lines.append(
+            f"| {label} | {'ours (capacity)' if c == 'capacity' else c} | {100 * m['rms_position_error_m']:.2f}"
+            f" | {m['rms_orientation_error_deg']:.2f} | {m['human_work_J']:.1f} | {m['peak_human_force_N']:.1f}"
+            f" | {finish} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Run every job (in parallel) and print the table."""
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--full", action="store_true", help="the scenario's own time steps (slower)")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs")
+    args = parser.parse_args(argv)
+    work = jobs(args.full)
+    if args.jobs > 1:
+        with ProcessPoolExecutor(args.jobs) as pool:
+            rows = list(pool.map(_run, work))
+    else:
+        rows = [_run(j) for j in work]
+    steps = "1 ms plant, 5 ms control" if args.full else "5 ms plant and control"
+    print(f"Paper scenario ({steps}); faults on robot 0, wheel 0 from t = 0.\n")
+    print(table(rows))
+
+
+if __name__ == "__main__":
+    main()
