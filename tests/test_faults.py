@@ -1,0 +1,175 @@
+"""Plant faults and their compensation: encoder dropout, diagnosed brake failures in the plan.
+
+Design (documented in :func:`passivebot.control.fault_compensation`): a brake failure is a
+*diagnosed* fault declared in the shared plan (``brakes.faults[i].diagnosed``), so every robot
+knows it without messages; the robots without a fault then share the moment of the failed
+robot's virtual force, exactly as eq. 21–23 share the moment of a robot that cannot generate
+its force.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from passivebot.control import DiagnosedFault, Plan, fault_compensation, make_controller, signed_compensation
+from passivebot.control.ours import moment_arm
+from passivebot.plant import Plant, SensorParams
+from passivebot.scenario import build_plan, build_plant_params, load_scenario
+
+R_RE = np.array([[0.0, -0.25], [0.0, 0.25], [0.4, 0.0]])  # three robots (object frame)
+V = np.array([[0.3, 0.0], [0.3, 0.0], [0.3, 0.0]])
+
+
+def test_the_failed_robots_moment_is_shared_by_the_others() -> None:
+    # Every force opposes the motion (all able by eq. 18): only the fault leaves a moment.
+    f = np.array([[-10.0, 5.0], [-4.0, 0.0], [-2.0, -3.0]])
+    comp = fault_compensation(R_RE, V, f, [0])
+    p = moment_arm(R_RE)
+    lost = float(f[0] @ p[0])
+    assert lost != 0.0
+    np.testing.assert_array_equal(comp[0], 0.0)  # the failed robot takes no share
+    # The others add exactly the lost moment, each the same magnitude per lever metre.
+    assert float(np.einsum("ij,ij->", comp, p)) == pytest.approx(lost, rel=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(comp[1:], axis=1), abs(lost) / np.linalg.norm(p[1:], axis=1).sum())
+    # Each share is perpendicular to its lever arm (pure moment, as signed_compensation's).
+    np.testing.assert_allclose(np.einsum("ij,ij->i", comp, R_RE), 0.0, atol=1e-12)
+
+
+def test_no_fault_no_compensation_and_an_unable_robot_is_not_counted_twice() -> None:
+    f = np.array([[10.0, 5.0], [-4.0, 0.0], [-2.0, -3.0]])  # robot 0 pushes along its motion
+    np.testing.assert_array_equal(fault_compensation(R_RE, V, f, []), 0.0)
+    # Robot 0 is already unable (eq. 18): signed_compensation shares its moment, not this.
+    np.testing.assert_array_equal(fault_compensation(R_RE, V, f, [0]), 0.0)
+    assert np.any(signed_compensation(R_RE, V, f) != 0.0)
+
+
+@pytest.mark.parametrize(
+    ("faulty", "message"),
+    [([3], r"faulty: robot indices must lie in \[0, 3\), got 3"), ([-1], r"got -1")],
+)
+def test_fault_compensation_rejects_unknown_robots(faulty: list[int], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        fault_compensation(R_RE, V, np.zeros((3, 2)), faulty)
+
+
+def test_diagnosed_fault_validation() -> None:
+    with pytest.raises(ValueError, match=r"^level: "):
+        DiagnosedFault(robot=0, wheel=0, level=-1.0)
+    with pytest.raises(ValueError, match=r"^robot: must be an integer >= 0, got True$"):
+        DiagnosedFault(robot=True, wheel=0)  # type: ignore[arg-type]
+    plan = build_plan(load_scenario("paper"))
+    with pytest.raises(ValueError, match=r"faults: no brake \(robot=2, wheel=0\)"):
+        Plan(robots=plan.robots, attachments=plan.attachments, path=plan.path, faults=(DiagnosedFault(2, 0),))
+    with pytest.raises(ValueError, match=r"faults: level must be <= tau_max=5.6, got 6.0"):
+        Plan(robots=plan.robots, attachments=plan.attachments, path=plan.path, faults=(DiagnosedFault(0, 0, 6.0),))
+
+
+def test_only_diagnosed_faults_reach_the_plan_and_all_reach_the_plant() -> None:
+    s = load_scenario("paper").with_overrides(
+        {
+            "brakes.faults": [
+                {"robot": 0, "wheel": 1, "mode": "stuck_value", "value": 2.0, "at": 1.5},
+                {"robot": 1, "wheel": 2, "mode": "stuck_zero", "diagnosed": False},
+            ]
+        }
+    )
+    assert build_plan(s).faults == (DiagnosedFault(robot=0, wheel=1, level=2.0, at=1.5),)
+    assert len(build_plant_params(s).brake_failures) == 2
+
+
+def test_ours_compensates_only_after_the_fault_time(monkeypatch: pytest.MonkeyPatch) -> None:
+    import passivebot.control.ours as ours
+
+    s = load_scenario("paper").with_overrides(
+        {"brakes.faults": [{"robot": 1, "wheel": 0, "mode": "stuck_zero", "at": 0.5}]}
+    )
+    plan = build_plan(s)
+    plant = Plant(build_plant_params(s), rng=np.random.default_rng(0))
+    obs = plant.observe(plant.reset(v0=[0.3, 0, 0, 0, 0]))[0]
+    calls: list[list[int]] = []
+    real = ours.fault_compensation
+
+    def spy(*args: object, **kwargs: object) -> np.ndarray:
+        calls.append(list(args[3]))  # type: ignore[call-overload]
+        return np.full((2, 2), 1.0) + 0.0 * real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(ours, "fault_compensation", spy)
+    c = make_controller("capacity", plan, 0)
+    early = c.step(obs)
+    assert calls == []  # t = 0 < at = 0.5: the plan's fault is not in force yet
+    late = type(obs)(
+        index=0,
+        t=0.6,
+        wheel_angles=obs.wheel_angles,
+        wheel_speeds=obs.wheel_speeds,
+        joint_angle=obs.joint_angle,
+        odometry=obs.odometry,
+    )
+    c.reset()
+    out = c.step(late)
+    assert calls == [[1]]
+    # The compensation (1 N, 1 N in the object frame) is added to robot 0's virtual force.
+    heading = c.last_estimate.heading  # type: ignore[union-attr]
+    ch, sh = math.cos(heading), math.sin(heading)
+    np.testing.assert_allclose(out.virtual_force - early.virtual_force, [ch - sh, sh + ch], atol=1e-9)
+
+
+# --- encoder dropout -------------------------------------------------------------------------
+
+
+def test_encoder_dropout_rate_and_determinism() -> None:
+    s = load_scenario("paper").with_overrides({"sensors.encoder_dropout": 0.2})
+    params = build_plant_params(s)
+    assert params.sensors.encoder_dropout == 0.2 and not params.sensors.ideal
+    plant = Plant(params, rng=np.random.default_rng(3))
+    state = plant.reset()
+    valid = np.array([[o.valid for o in plant.observe(state)] for _ in range(2000)])
+    # Binomial(4000, 0.8): 5 sigma is 0.032.
+    assert abs(valid.mean() - 0.8) < 0.032
+    plant2 = Plant(params, rng=np.random.default_rng(3))
+    again = np.array([[o.valid for o in plant2.observe(state)] for _ in range(2000)])
+    np.testing.assert_array_equal(valid, again)
+
+
+def test_no_dropout_draws_nothing() -> None:
+    params = build_plant_params(load_scenario("paper"))
+    rng = np.random.default_rng(5)
+    plant = Plant(params, rng=rng)
+    before = rng.bit_generator.state
+    assert all(o.valid for o in plant.observe(plant.reset()))
+    assert rng.bit_generator.state == before
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.0, math.nan, True])
+def test_encoder_dropout_validation(bad: float) -> None:
+    with pytest.raises(ValueError, match=r"^encoder_dropout: must be a number in \[0, 1\), got "):
+        SensorParams(encoder_dropout=bad)
+
+
+def test_dropout_needs_an_rng() -> None:
+    params = build_plant_params(load_scenario("paper").with_overrides({"sensors.encoder_dropout": 0.1}))
+    with pytest.raises(ValueError, match="rng: sensor noise is on"):
+        Plant(params)
+
+
+def test_a_dropped_observation_releases_the_robots_brakes() -> None:
+    s = load_scenario("paper")
+    plan = build_plan(s)
+    plant = Plant(build_plant_params(s))
+    obs = plant.observe(plant.reset(v0=[0.3, 0, 0, 0, 0]))[0]
+    c = make_controller("capacity", plan, 0)
+    dropped = type(obs)(
+        index=0,
+        t=obs.t,
+        wheel_angles=obs.wheel_angles,
+        wheel_speeds=obs.wheel_speeds,
+        joint_angle=obs.joint_angle,
+        odometry=obs.odometry,
+        valid=False,
+    )
+    out = c.step(dropped)
+    np.testing.assert_array_equal(out.commands, 0.0)
+    assert not out.feasible
