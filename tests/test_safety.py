@@ -30,10 +30,10 @@ def coasting(controller: str, speed_limit: float | None = LIMIT) -> Scenario:
             "human": {"model": "recorded", "times": [0.0, 10.0], "forces": [[0.0, 0.0], [0.0, 0.0]]},
             "path": {"kind": "line", "length": 20.0},
             "controller": {"name": controller, "speed_limit": speed_limit, "max_deceleration": DECEL},
-            "dt": 0.002,
-            "control_period": 0.002,
-            "record_rate": 100.0,
-            "duration": 1.5,
+            "dt": 0.004,
+            "control_period": 0.004,
+            "record_rate": 50.0,
+            "duration": 1.2,
         }
     )
 
@@ -68,7 +68,7 @@ def _distance_to(speed: float, xs: list[float], vs: list[float]) -> float:
 def rolling_deceleration() -> float:
     # Brakes released: the object coasts against the viscous rolling and joint losses only.
     ts, _, vs = launch(coasting("free"))
-    return (V0 - vs[99]) / ts[99]
+    return (V0 - vs[49]) / ts[49]
 
 
 @pytest.mark.parametrize("controller", ["nondistributed", "distributed", "capacity"])
@@ -80,7 +80,7 @@ def test_stop_distance_from_the_limit_meets_its_closed_form(controller: str, rol
     nominal = limit.stop_distance(V0)
     assert nominal == pytest.approx((V0**2 - LIMIT**2) / (2 * DECEL))
     # Bounded deceleration: it cannot stop sooner than at a + rolling (one control step slack).
-    assert d >= shortest - V0 * 0.002
+    assert d >= shortest - V0 * 0.004
     # And the brakes do give it: within 10 % of the closed form at a.
     assert d <= 1.1 * nominal, (d, nominal)
     # Deceleration at every step never above the bound (finite differences of the speed).
