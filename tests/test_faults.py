@@ -173,3 +173,28 @@ def test_a_dropped_observation_releases_the_robots_brakes() -> None:
     out = c.step(dropped)
     np.testing.assert_array_equal(out.commands, 0.0)
     assert not out.feasible
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("sensors.encoder_dropout", 1.0, "sensors.encoder_dropout: must be < 1, got 1.0"),
+        ("sensors.encoder_dropout", -0.5, "sensors.encoder_dropout: must be >= 0, got -0.5"),
+    ],
+)
+def test_scenario_dropout_errors(key: str, value: float, message: str) -> None:
+    from passivebot.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("paper").with_overrides({key: value})
+    assert info.value.problems == [message]
+
+
+def test_diagnosed_must_be_a_bool() -> None:
+    from passivebot.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("paper").with_overrides(
+            {"brakes.faults": [{"robot": 0, "wheel": 0, "mode": "stuck_zero", "diagnosed": "yes"}]}
+        )
+    assert info.value.problems == ["brakes.faults[0].diagnosed: input should be a valid boolean, got 'yes'"]
