@@ -154,7 +154,6 @@ KNOWN_GAPS: dict[str, frozenset[tuple[str, int]]] = {
     ),
     "non_array_arguments_of_the_wrong_type": frozenset(
         {
-            ("passivebot.control.estimate_object", -1),
             ("passivebot.plant.simulate_regularised", -1),
         }
     ),

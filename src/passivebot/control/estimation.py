@@ -86,7 +86,17 @@ def estimate_object(plan: Plan, obs: RobotObservation, joint_rate: float) -> Obj
     Returns
     -------
     ObjectEstimate
+
+    Raises
+    ------
+    TypeError
+        If ``plan`` is not a :class:`Plan` or ``obs`` not a :class:`RobotObservation`.
     """
+    # Two isinstance checks (~0.1 us): a foreign object fails here, not as an AttributeError.
+    if not isinstance(plan, Plan):
+        raise TypeError(f"plan: must be a Plan, got {type(plan).__name__}")
+    if not isinstance(obs, RobotObservation):
+        raise TypeError(f"obs: must be a RobotObservation, got {type(obs).__name__}")
     k = obs.index
     robot = plan.robots[k]
     x, y, psi = (float(c) for c in obs.odometry)
