@@ -38,7 +38,7 @@ from passivebot.scenario import Scenario, load_scenario, scenario_from_dict, sce
 from passivebot.sim import Simulation, simulate
 
 FAILCASE_ENV = "PASSIVEBOT_FAILCASE_DIR"
-N_CASES = int(os.environ.get("PASSIVEBOT_INVARIANT_CASES", "150"))
+N_CASES = int(os.environ.get("PASSIVEBOT_INVARIANT_CASES", "250"))
 
 CASES = settings(
     max_examples=N_CASES,
