@@ -27,6 +27,18 @@ less human work; one behind the other from 2.07° to 1.20° (max 5.8° to 3.8°)
 human work (turning that arrangement takes lateral brake force, which costs braking).
 A first design (the part of each force a brake can give under a half-plane model, shares by
 capacity) was measured worse than the paper one behind the other, and is not shipped.
+
+3. **Diagnosed brake faults** (:func:`fault_compensation`). A failed brake is declared in the
+   shared plan (``Plan.faults``; no messages, no inference from the object's response), and
+   the robots without a fault share the moment of the failed robot's virtual force. Measured
+   on the paper scenario (5 ms plant and control, ``tools/fault_table.py``), robot 0 wheel 0
+   stuck at 0: rms heading error 1.15° undiagnosed, 1.16° diagnosed (position 3.65 vs
+   3.82 cm); stuck at 2 N m: 1.11° both; robot 0 wheel 1 stuck at 0: 1.34° -> 1.31°. So no
+   useful gain: the part of the failed robot's force that is lost depends on its yaw, which
+   the others cannot observe (its free joint turns by up to 160° on this path), and sharing
+   its whole moment helps only as often as it over-corrects. A first version that predicted
+   the failed wheel's loss assuming the robot aligned with the object measured worse
+   (3.16° for wheel 0) and was replaced.
 """
 
 from __future__ import annotations
