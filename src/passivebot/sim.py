@@ -149,8 +149,8 @@ class Simulation:
         self.n_steps = math.ceil(scenario.duration / dt - 1e-9)
         self._finish_s = self.path.length - FINISH_TOLERANCE
 
-        self._rec: dict[str, list[Any]] = {key: [] for key in _RECORDED}
-        self._control_feasible: list[NDArray[np.bool_]] = []
+        self._rec: dict[str, _Column] = {key: _Column() for key in _RECORDED}
+        self._control_feasible = _Column()
         self.commands: FloatArray = np.zeros((n, k))
         zero2 = np.zeros(2)
         self._outputs: list[ControlOutput] = [ControlOutput(np.zeros(k), zero2, zero2, zero2, False) for _ in range(n)]
@@ -282,9 +282,9 @@ class Simulation:
         if not self.done:
             raise RuntimeError("finish: the run is not done; keep calling advance()")
         scenario, n = self.scenario, self.n_robots
-        arrays = {key: np.asarray(val) for key, val in self._rec.items()}
+        arrays = {key: val.array() for key, val in self._rec.items()}
         arrays["feasible"] = arrays["feasible"].astype(bool)
-        cf = np.asarray(self._control_feasible, dtype=bool).reshape(-1, n)
+        cf = self._control_feasible.array().astype(bool).reshape(-1, n)
         length = self.path.length
         n_points = max(200, math.ceil(length / _PATH_SAMPLE_SPACING) + 1)
         path_points = np.asarray(self.path.point(np.linspace(0.0, length, n_points)), dtype=float)
@@ -366,6 +366,41 @@ def simulate(
     if progress is not None:
         progress(1.0)
     return sim.finish()
+
+
+class _Column:
+    """A growing array of equal-shaped samples, stored in preallocated chunks.
+
+    A list of small numpy arrays costs about 100 bytes of object overhead per sample and per
+    field, which made a one-hour run grow by ~700 MB; chunks hold only the numbers. The values
+    (and so every result) are the same as ``np.asarray(list_of_samples)``.
+    """
+
+    _CHUNK = 4096
+
+    def __init__(self) -> None:
+        self._chunks: list[NDArray[Any]] = []
+        self._fill = 0
+        self._len = 0
+
+    def __len__(self) -> int:
+        return self._len
+
+    def append(self, value: Any) -> None:
+        v = np.asarray(value)
+        if not self._chunks or self._fill == self._CHUNK:
+            self._chunks.append(np.empty((self._CHUNK, *v.shape), dtype=v.dtype))
+            self._fill = 0
+        self._chunks[-1][self._fill] = v
+        self._fill += 1
+        self._len += 1
+
+    def array(self) -> NDArray[Any]:
+        """All samples, shape (len, *sample_shape); (0,) float when empty, like ``np.asarray([])``."""
+        if not self._chunks:
+            return np.asarray([])
+        *full, last = self._chunks
+        return np.concatenate([*full, last[: self._fill]], axis=0)
 
 
 _RECORDED = (
