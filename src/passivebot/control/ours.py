@@ -53,10 +53,9 @@ from numpy.typing import ArrayLike, NDArray
 from passivebot.brakes import feasible_force_polygon
 from passivebot.control.controllers import RobotController
 from passivebot.control.estimation import ObjectEstimate
-from passivebot.control.paper import cannot_generate, missing_moment, share_magnitude, unachievable_force
+from passivebot.control.paper import cannot_generate, check_robot_vectors, missing_moment_share
 from passivebot.control.plan import Plan, Reference
 from passivebot.control.virtual import object_frame, world_frame
-from passivebot.errors import check_array, check_positive
 from passivebot.kinematics import body_from_world, world_from_body
 from passivebot.observation import RobotObservation
 
@@ -112,17 +111,7 @@ def signed_compensation(
     ndarray, shape (n, 2)
         Compensation, object frame, N.
     """
-    r = check_array("r_re", r_re, last=(2,))
-    v = check_array("velocities", velocities, last=(2,))
-    f = check_array("virtual_forces", virtual_forces, last=(2,))
-    if r.ndim != 2 or v.shape != r.shape or f.shape != r.shape:
-        raise ValueError(
-            f"r_re, velocities, virtual_forces: must all have shape (n, 2), got {r.shape}, {v.shape}, {f.shape}"
-        )
-    check_positive("v_eps", v_eps, allow_zero=True)
-    unable = cannot_generate(v, f, v_eps=v_eps)
-    n_un = missing_moment(r, unachievable_force(f, unable))
-    share = share_magnitude(n_un, r, unable)
+    r, _, unable, n_un, share = missing_moment_share(r_re, velocities, virtual_forces, v_eps=v_eps)
     p = moment_arm(r)
     arm = np.linalg.norm(p, axis=-1)
     takes = ~unable & (arm > 0.0)
@@ -163,13 +152,7 @@ def fault_compensation(
     ndarray, shape (n, 2)
         Compensation to add, object frame, N (zero without a fault).
     """
-    r = check_array("r_re", r_re, last=(2,))
-    v = check_array("velocities", velocities, last=(2,))
-    f = check_array("virtual_forces", virtual_forces, last=(2,))
-    if r.ndim != 2 or v.shape != r.shape or f.shape != r.shape:
-        raise ValueError(
-            f"r_re, velocities, virtual_forces: must all have shape (n, 2), got {r.shape}, {v.shape}, {f.shape}"
-        )
+    r, v, f = check_robot_vectors(r_re, velocities, virtual_forces)
     n = r.shape[0]
     failed = np.zeros(n, dtype=bool)
     for j in faulty:

@@ -290,6 +290,14 @@ def paper_compensation(
     array([[-2.,  0.],
            [ 0.,  0.]])
     """
+    r, f, unable, _, share = missing_moment_share(r_re, velocities, virtual_forces, v_eps=v_eps)
+    return compensation_components(share, r, f, unable)
+
+
+def check_robot_vectors(
+    r_re: ArrayLike, velocities: ArrayLike, virtual_forces: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Lever arms, velocities and virtual forces, each finite and of the same shape (n, 2)."""
     r = check_array("r_re", r_re, last=(2,))
     v = check_array("velocities", velocities, last=(2,))
     f = check_array("virtual_forces", virtual_forces, last=(2,))
@@ -297,8 +305,30 @@ def paper_compensation(
         raise ValueError(
             f"r_re, velocities, virtual_forces: must all have shape (n, 2), got {r.shape}, {v.shape}, {f.shape}"
         )
+    return r, v, f
+
+
+def missing_moment_share(
+    r_re: ArrayLike, velocities: ArrayLike, virtual_forces: ArrayLike, *, v_eps: float = 0.0
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_], float, float]:
+    """The checked inputs, the unable robots, the missing moment and its share (eqs. 18–23).
+
+    The common first half of :func:`paper_compensation` and of our controller's compensation.
+
+    Returns
+    -------
+    r, f : ndarray, shape (n, 2)
+        Checked lever arms and virtual forces.
+    unable : ndarray of bool, shape (n,)
+        Eq. 18.
+    n_un : float
+        Missing moment, eq. 21.
+    share : float
+        ``|F_v^*|``, eqs. 22–23.
+    """
+    r, v, f = check_robot_vectors(r_re, velocities, virtual_forces)
     check_positive("v_eps", v_eps, allow_zero=True)
     unable = cannot_generate(v, f, v_eps=v_eps)
-    n_un = missing_moment(r, unachievable_force(f, unable))
-    share = share_magnitude(n_un, r, unable)
-    return compensation_components(share, r, f, unable)
+    n_un = float(missing_moment(r, unachievable_force(f, unable)))
+    share = float(share_magnitude(n_un, r, unable))
+    return r, f, unable, n_un, share
