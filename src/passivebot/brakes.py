@@ -216,7 +216,8 @@ def _convex_hull(points: FloatArray, scale: float) -> FloatArray:
 def feasible_force_polygon(robot: OmniRobot, wheel_speeds: ArrayLike) -> FloatArray:
     """Zero-moment feasible braking-force set ``A(U_j)`` of the current motion (eqs. 3–6).
 
-    ``U_j`` (eq. 3) is the box of torques allowed by eq. 1 for the current wheel speeds;
+    ``U_j`` (eq. 3) is the box of torques allowed by eq. 1 for the current wheel speeds, in the
+    unit-torque basis ``[e_1 e_2 e_3] = diag(1, 1, 1)`` (eq. 4);
     ``A(U_j)`` (eq. 5) its image under ``[v_1 v_2 v_3] = (J^T)^{-1}`` (eq. 6, our ``J_w^T``).
     We keep the slice with zero moment (the free joint passes none) and return its force part.
 

@@ -55,6 +55,11 @@ class Assembly:
 class PlantModel:
     """Mass matrix, velocity-product terms, wheel map and generalized forces of the plant.
 
+    This is the full multibody form of the paper's eq. 7 (``M q_ddot + D q_dot = F_h + F_w`` per
+    robot with its share of the object): the object, every robot's yaw about its free joint and
+    the wheels in one mass matrix, instead of the per-robot 2-D model the controllers are designed
+    on (:func:`passivebot.control.apparent.robot_acceleration`).
+
     Parameters
     ----------
     params : PlantParams
