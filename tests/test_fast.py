@@ -109,8 +109,12 @@ def test_rotations_equal_the_stacked_form() -> None:
             for fn, sign in ((world_from_body, 1.0), (body_from_world, -1.0)):
                 got, want = fn(*args), _stacked(*args, sign)
                 assert got.shape == want.shape and np.array_equal(got, want)
+    from passivebot.kinematics import _world_from_body
+
     with np.errstate(invalid="ignore"):
-        assert np.isnan(world_from_body(float("inf"), np.ones(2))).all()  # numpy's answer, not math's error
+        assert np.isnan(_world_from_body(float("inf"), np.ones(2))).all()  # numpy's answer, not math's error
+    with pytest.raises(ValueError, match="theta: must be finite, got inf"):
+        world_from_body(float("inf"), np.ones(2))  # the public function rejects it first (issue 8)
 
 
 # ------------------------------------------------------------------ compiled plant kernel

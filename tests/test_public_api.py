@@ -113,8 +113,6 @@ TRUSTED: dict[str, str] = {
 KNOWN_GAPS: dict[str, frozenset[tuple[str, int]]] = {
     "nan_is_a_value_error": frozenset(
         {
-            ("passivebot.body_from_world", 0),
-            ("passivebot.body_from_world", 1),
             ("passivebot.control.cannot_generate", 0),
             ("passivebot.control.cannot_generate", 1),
             ("passivebot.control.compensation_components", 1),
@@ -145,11 +143,6 @@ KNOWN_GAPS: dict[str, frozenset[tuple[str, int]]] = {
             ("passivebot.control.world_compensation", 1),
             ("passivebot.control.world_frame", 0),
             ("passivebot.control.world_frame", 1),
-            ("passivebot.cross2", 0),
-            ("passivebot.cross2", 1),
-            ("passivebot.rot2", 0),
-            ("passivebot.world_from_body", 0),
-            ("passivebot.world_from_body", 1),
         }
     ),
     "non_array_arguments_of_the_wrong_type": frozenset(
@@ -159,8 +152,6 @@ KNOWN_GAPS: dict[str, frozenset[tuple[str, int]]] = {
     ),
     "wrong_shape_is_a_clear_error": frozenset(
         {
-            ("passivebot.body_from_world", 0),
-            ("passivebot.body_from_world", 1),
             ("passivebot.control.cannot_generate", 0),
             ("passivebot.control.cannot_generate", 1),
             ("passivebot.control.compensation_components", 1),
@@ -189,11 +180,6 @@ KNOWN_GAPS: dict[str, frozenset[tuple[str, int]]] = {
             ("passivebot.control.world_compensation", 1),
             ("passivebot.control.world_frame", 0),
             ("passivebot.control.world_frame", 1),
-            ("passivebot.cross2", 0),
-            ("passivebot.cross2", 1),
-            ("passivebot.rot2", 0),
-            ("passivebot.world_from_body", 0),
-            ("passivebot.world_from_body", 1),
         }
     ),
 }

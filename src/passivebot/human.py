@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from passivebot.errors import check_array, check_positive
-from passivebot.kinematics import rot2
+from passivebot.kinematics import _rot2
 from passivebot.path import Path
 
 __all__ = [
@@ -537,7 +537,7 @@ class RecordedForce(HumanModel):
             [np.interp(tt, self.t, self.fx, left=0.0, right=0.0), np.interp(tt, self.t, self.fy, left=0.0, right=0.0)]
         )
         if self.frame == "object":
-            f = rot2(pose[2]) @ f
+            f = _rot2(pose[2]) @ f
         return np.asarray(f)
 
     def to_csv(self, file: str | PathLike[str]) -> None:

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from passivebot.errors import check_finite_array
+from passivebot.errors import check_array, check_finite_array, check_vectors
 
 __all__ = [
     "PRP_WHEEL_ANGLES",
@@ -47,17 +47,73 @@ def cross2(a: ArrayLike, b: ArrayLike) -> FloatArray:
     Parameters
     ----------
     a, b : array-like, shape (..., 2)
+        Finite; their leading dimensions must broadcast.
+
+    Raises
+    ------
+    ValueError
+        On a non-finite value, a last dimension other than 2, or leading dimensions that do
+        not broadcast.
     """
+    return _cross2(*check_vectors(("a", "b"), a, b))
+
+
+def _cross2(a: ArrayLike, b: ArrayLike) -> FloatArray:
+    """Unchecked :func:`cross2`, for callers whose inputs are already valid."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     return np.asarray(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])
 
 
 def rot2(theta: ArrayLike) -> FloatArray:
-    """Rotation matrix ``R(theta)``, shape (..., 2, 2), for angles of any shape."""
+    """Rotation matrix ``R(theta)``, shape (2, 2) for one angle, (n, 2, 2) for n angles.
+
+    Parameters
+    ----------
+    theta : float or array-like, shape (n,)
+        Finite angle(s), rad.
+
+    Raises
+    ------
+    ValueError
+        On a non-finite angle or an array of more than one dimension.
+    """
+    th = check_array("theta", theta)
+    if th.ndim > 1:
+        raise ValueError(f"theta: must be a number or a 1-D array of angles, got shape {th.shape}")
+    return _rot2(th)
+
+
+def _rot2(theta: ArrayLike) -> FloatArray:
+    """Unchecked :func:`rot2`, for angles of any shape: (..., 2, 2)."""
     th = np.asarray(theta, dtype=float)
     c, s = np.cos(th), np.sin(th)
     return np.stack([np.stack([c, -s], axis=-1), np.stack([s, c], axis=-1)], axis=-2)
+
+
+def check_rotation(theta_name: str, theta: Any, vec_name: str, vec: Any) -> tuple[Any, FloatArray]:
+    """The angle(s) and vectors of a frame change, checked; the angle as given when a float.
+
+    ``vec`` must be finite with shape (..., 2); ``theta`` a finite number or an array of at
+    most ``vec.ndim`` dimensions that broadcasts against ``vec``'s leading dimensions.
+    """
+    v = check_array(vec_name, vec, last=(2,))
+    if _scalar_angle(theta):  # the controllers' case: keep the float for the math fast path
+        return theta, v
+    th = check_array(theta_name, theta)
+    if th.ndim:
+        try:
+            np.broadcast_shapes(th.shape, v.shape[:-1])
+        except ValueError:
+            ok = False
+        else:
+            ok = th.ndim <= v.ndim
+        if not ok:
+            raise ValueError(
+                f"{theta_name}: must be a number or an array of at most {v.ndim} dimensions that broadcasts "
+                f"against the leading shape {v.shape[:-1]} of {vec_name}, got shape {th.shape}"
+            )
+    return th, v
 
 
 def _scalar_angle(theta: Any) -> bool:
@@ -95,12 +151,39 @@ def _rotate(theta: ArrayLike, vec: ArrayLike, sign: float) -> FloatArray:
 
 
 def world_from_body(theta: ArrayLike, vec_body: ArrayLike) -> FloatArray:
-    """Rotate a body-frame vector (..., 2) into the world frame: ``R(theta) v``."""
-    return _rotate(theta, vec_body, 1.0)
+    """Rotate a body-frame vector (..., 2) into the world frame: ``R(theta) v``.
+
+    Parameters
+    ----------
+    theta : float or array-like
+        Body heading(s), rad, finite; an array broadcasts against the leading dimensions of
+        ``vec_body`` and has at most ``vec_body.ndim`` dimensions.
+    vec_body : array-like, shape (..., 2)
+        Finite body-frame vectors.
+
+    Raises
+    ------
+    ValueError
+        On a non-finite value or a shape that does not fit (see :func:`check_rotation`).
+    """
+    return _world_from_body(*check_rotation("theta", theta, "vec_body", vec_body))
 
 
 def body_from_world(theta: ArrayLike, vec_world: ArrayLike) -> FloatArray:
-    """Rotate a world-frame vector (..., 2) into the body frame: ``R(theta)^T v`` (eq. 17)."""
+    """Rotate a world-frame vector (..., 2) into the body frame: ``R(theta)^T v`` (eq. 17).
+
+    Parameters and errors as :func:`world_from_body`.
+    """
+    return _body_from_world(*check_rotation("theta", theta, "vec_world", vec_world))
+
+
+def _world_from_body(theta: ArrayLike, vec_body: ArrayLike) -> FloatArray:
+    """Unchecked :func:`world_from_body`."""
+    return _rotate(theta, vec_body, 1.0)
+
+
+def _body_from_world(theta: ArrayLike, vec_world: ArrayLike) -> FloatArray:
+    """Unchecked :func:`body_from_world`."""
     return _rotate(theta, vec_world, -1.0)
 
 

@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
 
 from passivebot.errors import check_array, check_positive
-from passivebot.kinematics import cross2
+from passivebot.kinematics import _cross2
 
 __all__ = [
     "JOIN_TOL",
@@ -470,7 +470,7 @@ class Path(ABC):
             tangent=t,
             heading=self.heading(s),
             curvature=self.curvature(s),
-            lateral_error=cross2(t, d),
+            lateral_error=_cross2(t, d),
             distance=np.asarray(np.hypot(d[..., 0], d[..., 1])),
         )
 
@@ -811,7 +811,7 @@ class Spline(Path):
     def _curvature(self, s: FloatArray) -> FloatArray:
         u = self.u_of_s(s)
         d1, d2 = self._d1(u), self._d2(u)
-        return np.asarray(cross2(d1, d2) / np.hypot(d1[:, 0], d1[:, 1]) ** 3)
+        return np.asarray(_cross2(d1, d2) / np.hypot(d1[:, 0], d1[:, 1]) ** 3)
 
     def _nearest_on(self, p: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
         n = p.shape[0]
@@ -1091,7 +1091,7 @@ def from_waypoints(points: ArrayLike, corner_radius: float | None = None) -> Com
     seg_len = np.hypot(d[:, 0], d[:, 1])
     u = d / seg_len[:, None]
     n_c = w.shape[0] - 2
-    turn = np.array([math.atan2(float(cross2(u[i], u[i + 1])), float(u[i] @ u[i + 1])) for i in range(n_c)])
+    turn = np.array([math.atan2(float(_cross2(u[i], u[i + 1])), float(u[i] @ u[i + 1])) for i in range(n_c)])
     if np.any(np.abs(turn) > math.pi - 1e-9):
         i = int(np.flatnonzero(np.abs(turn) > math.pi - 1e-9)[0]) + 1
         raise ValueError(f"points: the path reverses at waypoint {i} {_fmt(w[i])}; it cannot be rounded")

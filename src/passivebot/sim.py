@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from passivebot.control import CONTROLLERS, ControlOutput, make_controller
-from passivebot.kinematics import cross2
+from passivebot.kinematics import _cross2
 from passivebot.observation import RobotObservation
 from passivebot.plant import Plant
 from passivebot.result import Result, compute_metrics
@@ -84,7 +84,7 @@ def path_errors(path: Any, position: FloatArray, s_hint: float | None) -> tuple[
     """
     s = float(path.nearest(position, s_hint))
     d = np.asarray(position, dtype=float) - np.asarray(path.point(s), dtype=float)
-    lateral = float(cross2(np.asarray(path.tangent(s), dtype=float), d))
+    lateral = float(_cross2(np.asarray(path.tangent(s), dtype=float), d))
     return s, float(math.hypot(d[0], d[1])), lateral
 
 

@@ -26,7 +26,7 @@ from passivebot.control.estimation import ObjectEstimate, ObjectEstimator
 from passivebot.control.paper import final_virtual_force, paper_compensation, world_compensation
 from passivebot.control.plan import Plan, Reference
 from passivebot.control.virtual import object_frame, virtual_force
-from passivebot.kinematics import body_from_world, world_from_body
+from passivebot.kinematics import _body_from_world, _world_from_body
 from passivebot.observation import RobotObservation
 
 __all__ = [
@@ -191,9 +191,9 @@ class RobotController(ABC):
 
     def _allocate(self, force_world: FloatArray, est: ObjectEstimate, obs: RobotObservation) -> ControlOutput:
         psi = est.own_yaw
-        f_robot = body_from_world(psi, force_world)
+        f_robot = _body_from_world(psi, force_world)
         alloc = allocate_brakes(self.robot, obs.wheel_speeds, self.brake_target(f_robot, obs, est))
-        brake_world = world_from_body(psi, alloc.force)
+        brake_world = _world_from_body(psi, alloc.force)
         return ControlOutput(
             commands=_readonly(alloc.commands),
             virtual_force=_readonly(force_world),

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from passivebot.control.plan import Plan, rigid_points, rigid_velocities
-from passivebot.kinematics import world_from_body
+from passivebot.kinematics import _world_from_body
 from passivebot.observation import RobotObservation
 
 __all__ = ["ObjectEstimate", "ObjectEstimator", "estimate_object", "wrap_angle"]
@@ -102,11 +102,11 @@ def estimate_object(plan: Plan, obs: RobotObservation, joint_rate: float) -> Obj
     x, y, psi = (float(c) for c in obs.odometry)
     theta = psi - float(obs.joint_angle)
     s_k = plan.attachments[k]
-    p_o = np.array([x, y]) - world_from_body(theta, s_k)
+    p_o = np.array([x, y]) - _world_from_body(theta, s_k)
     nu = robot.body_velocity(obs.wheel_speeds)
-    v_k = world_from_body(psi, nu[:2])
+    v_k = _world_from_body(psi, nu[:2])
     rate = float(nu[2]) - joint_rate
-    v_o = v_k - rate * world_from_body(theta + 0.5 * math.pi, s_k)
+    v_o = v_k - rate * _world_from_body(theta + 0.5 * math.pi, s_k)
     return ObjectEstimate(
         position=p_o,
         heading=theta,

@@ -56,7 +56,7 @@ from passivebot.control.estimation import ObjectEstimate
 from passivebot.control.paper import cannot_generate, check_robot_vectors, missing_moment_share
 from passivebot.control.plan import Plan, Reference
 from passivebot.control.virtual import object_frame, world_frame
-from passivebot.kinematics import body_from_world, world_from_body
+from passivebot.kinematics import _body_from_world, _world_from_body
 from passivebot.observation import RobotObservation
 
 __all__ = [
@@ -313,7 +313,7 @@ class CapacityController(RobotController):
 
     def brake_target(self, force_robot: FloatArray, obs: RobotObservation, est: ObjectEstimate) -> FloatArray:
         """Keep the planned moment on the exact polygon of this robot's current motion."""
-        arm_world = world_from_body(est.heading, moment_arm(self.plan.r_re[self.index]))
-        arm_robot = body_from_world(est.own_yaw, arm_world)
+        arm_world = _world_from_body(est.heading, moment_arm(self.plan.r_re[self.index]))
+        arm_robot = _body_from_world(est.own_yaw, arm_world)
         poly = self._polygon(np.asarray(obs.wheel_speeds, dtype=float))
         return moment_weighted_projection(poly, force_robot, arm_robot, self.moment_priority)

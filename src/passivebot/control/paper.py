@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from passivebot.control.virtual import world_frame
 from passivebot.errors import check_array, check_positive
-from passivebot.kinematics import cross2
+from passivebot.kinematics import _cross2
 
 __all__ = [
     "cannot_generate",
@@ -125,7 +125,7 @@ def missing_moment(r_re: ArrayLike, unachievable: ArrayLike) -> float:
     float
         Missing moment, N m (positive counter-clockwise).
     """
-    return float(np.sum(-cross2(r_re, unachievable)))
+    return float(np.sum(-_cross2(r_re, unachievable)))
 
 
 def share_magnitude(missing: float, r_re: ArrayLike, unable: ArrayLike) -> float:

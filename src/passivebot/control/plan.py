@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from passivebot.control.virtual import as_gain
 from passivebot.errors import check_array, check_positive
-from passivebot.kinematics import OmniRobot, world_from_body
+from passivebot.kinematics import OmniRobot, _world_from_body
 from passivebot.path import OrientationProfile, Path
 
 __all__ = ["DiagnosedFault", "HeadingProfile", "Plan", "Reference", "SpeedLimit", "rigid_points", "rigid_velocities"]
@@ -53,7 +53,7 @@ def rigid_points(position: ArrayLike, heading: float, attachments: ArrayLike) ->
     attachments : array-like, shape (n, 2)
         Points ``s_i`` in the body frame, m.
     """
-    return np.asarray(np.asarray(position, dtype=float) + world_from_body(heading, attachments))
+    return np.asarray(np.asarray(position, dtype=float) + _world_from_body(heading, attachments))
 
 
 def rigid_velocities(velocity: ArrayLike, rate: float, heading: float, attachments: ArrayLike) -> FloatArray:
@@ -71,7 +71,7 @@ def rigid_velocities(velocity: ArrayLike, rate: float, heading: float, attachmen
         Points ``s_i`` in the body frame, m.
     """
     return np.asarray(
-        np.asarray(velocity, dtype=float) + rate * world_from_body(heading + 0.5 * math.pi, attachments)
+        np.asarray(velocity, dtype=float) + rate * _world_from_body(heading + 0.5 * math.pi, attachments)
     )
 
 

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from passivebot.errors import check_array
-from passivebot.kinematics import body_from_world, world_from_body
+from passivebot.kinematics import _body_from_world, _world_from_body
 
 __all__ = ["as_gain", "object_frame", "virtual_force", "world_frame"]
 
@@ -109,9 +109,9 @@ def object_frame(theta_o: ArrayLike, vec_world: ArrayLike) -> FloatArray:
     ndarray, shape (..., 2)
         The same vectors in the object frame.
     """
-    return body_from_world(theta_o, vec_world)
+    return _body_from_world(theta_o, vec_world)
 
 
 def world_frame(theta_o: ArrayLike, vec_object: ArrayLike) -> FloatArray:
     """Object-frame vectors (..., 2) in the world frame: ``R(theta_o) v`` (inverse of eq. 17)."""
-    return world_from_body(theta_o, vec_object)
+    return _world_from_body(theta_o, vec_object)

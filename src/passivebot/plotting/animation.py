@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from passivebot.kinematics import OmniRobot, rot2
+from passivebot.kinematics import OmniRobot, _rot2
 from passivebot.plotting.figures import ResultLike, check_result, new_figure, robots_of, scenario_value
 
 __all__ = [
@@ -91,7 +91,7 @@ def human_handle(result: ResultLike) -> FloatArray:
 def _rectangle(pose: FloatArray, length: float, width: float) -> FloatArray:
     """Corners (4, 2) of the object's rectangle at pose (x, y, theta), world frame."""
     local = 0.5 * np.array([[length, width], [-length, width], [-length, -width], [length, -width]])
-    return np.asarray(pose[:2] + local @ rot2(pose[2]).T)
+    return np.asarray(pose[:2] + local @ _rot2(pose[2]).T)
 
 
 def _robot_radius(robots: Sequence[OmniRobot] | None) -> float:
@@ -147,7 +147,7 @@ def render_frames(
     radius = _robot_radius(robots)
     length, width = object_outline(result)
     # Where the human's force acts, world frame, per sample (T, 2).
-    handle_w = obj[:, :2] + np.einsum("tij,j->ti", rot2(obj[:, 2]), human_handle(result))
+    handle_w = obj[:, :2] + np.einsum("tij,j->ti", _rot2(obj[:, 2]), human_handle(result))
     if force_scale is None:
         # The 95th percentile, not the peak: a start-up transient must not shrink every arrow.
         mags = np.concatenate([np.linalg.norm(a, axis=-1).ravel() for a in (fh, fv, fw)])

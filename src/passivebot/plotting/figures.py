@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from passivebot.kinematics import OmniRobot, body_from_world
+from passivebot.kinematics import OmniRobot, _body_from_world
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -607,8 +607,8 @@ def fig_feasible_polygons(
             psi = float(result.robot_pose[i, k, 2])
             poly = feasible_force_polygon(robot, result.wheel_speeds[i, k])
             _draw_polygon(ax, poly)
-            fv = body_from_world(psi, result.virtual_force[i, k])
-            fw = body_from_world(psi, result.brake_force[i, k])
+            fv = _body_from_world(psi, result.virtual_force[i, k])
+            fw = _body_from_world(psi, result.brake_force[i, k])
             fr = brake_force_from_torques(robot, result.brake_torques[i, k])
             _arrow(ax, fv, "tab:red", "virtual force")
             _arrow(ax, fw, "tab:green", "brake force (allocated)")
