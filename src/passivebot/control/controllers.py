@@ -23,9 +23,9 @@ from numpy.typing import NDArray
 
 from passivebot.brakes import allocate_brakes
 from passivebot.control.estimation import ObjectEstimate, ObjectEstimator
-from passivebot.control.paper import final_virtual_force, paper_compensation, world_compensation
+from passivebot.control.paper import _final_virtual_force, _paper_compensation, _world_compensation
 from passivebot.control.plan import Plan, Reference
-from passivebot.control.virtual import object_frame, virtual_force
+from passivebot.control.virtual import _object_frame, _virtual_force
 from passivebot.kinematics import _body_from_world, _world_from_body
 from passivebot.observation import RobotObservation
 
@@ -204,7 +204,7 @@ class RobotController(ABC):
 
     def all_virtual_forces(self, est: ObjectEstimate, ref: Reference) -> FloatArray:
         """Every robot's PD virtual force as this robot estimates it (eq. 16), world, (n, 2), N."""
-        return virtual_force(
+        return _virtual_force(
             self.plan.kp, self.plan.kd, ref.robot_positions, est.robot_positions, ref.robot_velocities,
             est.robot_velocities,
         )
@@ -237,7 +237,7 @@ class NonDistributedController(RobotController):
     def virtual_force_world(self, est: ObjectEstimate, ref: Reference, obs: RobotObservation) -> FloatArray:
         """Eq. 15 for this robot only."""
         k = self.index
-        return virtual_force(
+        return _virtual_force(
             self.plan.kp, self.plan.kd, ref.robot_positions[k], est.robot_positions[k], ref.robot_velocities[k],
             est.robot_velocities[k],
         )
@@ -257,10 +257,10 @@ class DistributedController(RobotController):
     def virtual_force_world(self, est: ObjectEstimate, ref: Reference, obs: RobotObservation) -> FloatArray:
         """Eq. 30 for this robot."""
         forces = self.all_virtual_forces(est, ref)
-        comp = paper_compensation(
+        comp = _paper_compensation(
             self.plan.r_re,
-            object_frame(est.heading, est.robot_velocities),
-            object_frame(est.heading, forces),
-            v_eps=self.plan.v_eps,
+            _object_frame(est.heading, est.robot_velocities),
+            _object_frame(est.heading, forces),
+            self.plan.v_eps,
         )
-        return final_virtual_force(forces[self.index], world_compensation(est.heading, comp[self.index]))
+        return _final_virtual_force(forces[self.index], _world_compensation(est.heading, comp[self.index]))

@@ -53,9 +53,10 @@ from numpy.typing import ArrayLike, NDArray
 from passivebot.brakes import feasible_force_polygon
 from passivebot.control.controllers import RobotController
 from passivebot.control.estimation import ObjectEstimate
-from passivebot.control.paper import cannot_generate, check_robot_vectors, missing_moment_share
+from passivebot.control.paper import _cannot_generate, _missing_moment_share, check_compensation_inputs
 from passivebot.control.plan import Plan, Reference
-from passivebot.control.virtual import object_frame, world_frame
+from passivebot.control.virtual import _object_frame, _world_frame
+from passivebot.errors import check_array
 from passivebot.kinematics import _body_from_world, _world_from_body
 from passivebot.observation import RobotObservation
 
@@ -83,7 +84,17 @@ def moment_arm(r_re: ArrayLike) -> FloatArray:
     -------
     ndarray, shape (..., 2)
         ``p_i`` in the same frame, m.
+
+    Raises
+    ------
+    ValueError
+        If ``r_re`` is not a finite (..., 2) array.
     """
+    return _moment_arm(check_array("r_re", r_re, last=(2,)))
+
+
+def _moment_arm(r_re: ArrayLike) -> FloatArray:
+    """Unchecked :func:`moment_arm`."""
     r = np.asarray(r_re, dtype=float)
     return np.stack([r[..., 1], -r[..., 0]], axis=-1)
 
@@ -110,9 +121,19 @@ def signed_compensation(
     -------
     ndarray, shape (n, 2)
         Compensation, object frame, N.
+
+    Raises
+    ------
+    ValueError
+        If the inputs are not finite arrays of the same shape (n, 2), or ``v_eps < 0``.
     """
-    r, _, unable, n_un, share = missing_moment_share(r_re, velocities, virtual_forces, v_eps=v_eps)
-    p = moment_arm(r)
+    return _signed_compensation(*check_compensation_inputs(r_re, velocities, virtual_forces, v_eps))
+
+
+def _signed_compensation(r: FloatArray, velocities: FloatArray, virtual_forces: FloatArray, v_eps: float) -> FloatArray:
+    """Unchecked :func:`signed_compensation`."""
+    unable, n_un, share = _missing_moment_share(r, velocities, virtual_forces, v_eps)
+    p = _moment_arm(r)
     arm = np.linalg.norm(p, axis=-1)
     takes = ~unable & (arm > 0.0)
     unit = p / np.where(arm > 0.0, arm, 1.0)[..., None]
@@ -151,16 +172,22 @@ def fault_compensation(
     -------
     ndarray, shape (n, 2)
         Compensation to add, object frame, N (zero without a fault).
+
+    Raises
+    ------
+    ValueError
+        If the inputs are not finite arrays of the same shape (n, 2), ``v_eps < 0``, or a
+        faulty index is not a robot.
     """
-    r, v, f = check_robot_vectors(r_re, velocities, virtual_forces)
+    r, v, f, eps = check_compensation_inputs(r_re, velocities, virtual_forces, v_eps)
     n = r.shape[0]
     failed = np.zeros(n, dtype=bool)
     for j in faulty:
         if not 0 <= int(j) < n:
             raise ValueError(f"faulty: robot indices must lie in [0, {n}), got {j!r}")
         failed[int(j)] = True
-    p = moment_arm(r)
-    unable = np.asarray(cannot_generate(v, f, v_eps=v_eps), dtype=bool)
+    p = _moment_arm(r)
+    unable = np.asarray(_cannot_generate(v, f, eps), dtype=bool)
     counted = failed & ~unable
     missing = float(np.sum(np.einsum("ij,ij->i", f, p)[counted]))
     arm = np.linalg.norm(p, axis=-1)
@@ -213,7 +240,32 @@ def moment_preserving_projection(polygon: ArrayLike, target: ArrayLike, arm: Arr
     -------
     ndarray, shape (2,)
         A point of the polygon, N.
+
+    Raises
+    ------
+    ValueError
+        If the inputs are not finite arrays of the shapes above (:func:`check_projection`).
     """
+    return _moment_preserving_projection(*check_projection(polygon, target, arm))
+
+
+def check_projection(
+    polygon: ArrayLike, target: ArrayLike, arm: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """A polygon (m >= 1, 2), a target (2,) and an arm (2,), each finite."""
+    poly = check_array("polygon", polygon, last=(2,))
+    if poly.ndim != 2 or len(poly) == 0:
+        raise ValueError(f"polygon: must have shape (m, 2) with m >= 1, got shape {poly.shape}")
+    x = check_array("target", target, last=(2,))
+    p = check_array("arm", arm, last=(2,))
+    for name, a in (("target", x), ("arm", p)):
+        if a.shape != (2,):
+            raise ValueError(f"{name}: must have shape (2,), got shape {a.shape}")
+    return poly, x, p
+
+
+def _moment_preserving_projection(polygon: ArrayLike, target: ArrayLike, arm: ArrayLike) -> FloatArray:
+    """Unchecked :func:`moment_preserving_projection`."""
     poly = np.asarray(polygon, dtype=float).reshape(-1, 2)
     x = np.asarray(target, dtype=float)
     p = np.asarray(arm, dtype=float)
@@ -256,11 +308,29 @@ def moment_weighted_projection(polygon: ArrayLike, target: ArrayLike, arm: Array
     Returns
     -------
     ndarray, shape (2,)
+
+    Raises
+    ------
+    ValueError
+        If the arrays are not finite arrays of the shapes above, or ``priority`` is not a
+        number ``>= 0`` (``inf`` allowed).
     """
+    poly, x, p = check_projection(polygon, target, arm)
+    try:
+        rho = float(priority)
+    except (TypeError, ValueError):
+        rho = math.nan
+    if not rho >= 0.0:  # also NaN
+        raise ValueError(f"priority: must be a number >= 0 (inf allowed), got {priority!r}")
+    return _moment_weighted_projection(poly, x, p, rho)
+
+
+def _moment_weighted_projection(polygon: ArrayLike, target: ArrayLike, arm: ArrayLike, priority: float) -> FloatArray:
+    """Unchecked :func:`moment_weighted_projection`."""
     p = np.asarray(arm, dtype=float)
     pn = float(np.hypot(p[0], p[1]))
     if math.isinf(priority):
-        return moment_preserving_projection(polygon, target, arm)
+        return _moment_preserving_projection(polygon, target, arm)
     poly = np.asarray(polygon, dtype=float).reshape(-1, 2)
     x = np.asarray(target, dtype=float)
     if pn == 0.0 or priority == 0.0:
@@ -302,18 +372,20 @@ class CapacityController(RobotController):
     def virtual_force_world(self, est: ObjectEstimate, ref: Reference, obs: RobotObservation) -> FloatArray:
         """Eq. 30 with :func:`signed_compensation` in place of eqs. 24–27, plus the share of the
         moment a failed brake no longer makes (:func:`fault_compensation`)."""
+        # The plan and the estimate are valid (Plan, RobotController.step): unchecked kernels.
         forces = self.all_virtual_forces(est, ref)
-        velocities = object_frame(est.heading, est.robot_velocities)
-        forces_o = object_frame(est.heading, forces)
-        comp = signed_compensation(self.plan.r_re, velocities, forces_o, v_eps=self.plan.v_eps)
+        velocities = _object_frame(est.heading, est.robot_velocities)
+        forces_o = _object_frame(est.heading, forces)
+        r_re = self.plan.r_re
+        comp = _signed_compensation(r_re, velocities, forces_o, self.plan.v_eps)
         faulty = sorted({f.robot for f in self.plan.faults if obs.t >= f.at})
-        if faulty:
-            comp = comp + fault_compensation(self.plan.r_re, velocities, forces_o, faulty, v_eps=self.plan.v_eps)
-        return np.asarray(forces[self.index] + world_frame(est.heading, comp[self.index]))
+        if faulty:  # only while a declared fault is in force: the checked entry point is fine
+            comp = comp + fault_compensation(r_re, velocities, forces_o, faulty, v_eps=self.plan.v_eps)
+        return np.asarray(forces[self.index] + _world_frame(est.heading, comp[self.index]))
 
     def brake_target(self, force_robot: FloatArray, obs: RobotObservation, est: ObjectEstimate) -> FloatArray:
         """Keep the planned moment on the exact polygon of this robot's current motion."""
-        arm_world = _world_from_body(est.heading, moment_arm(self.plan.r_re[self.index]))
+        arm_world = _world_from_body(est.heading, _moment_arm(self.plan.r_re[self.index]))
         arm_robot = _body_from_world(est.own_yaw, arm_world)
         poly = self._polygon(np.asarray(obs.wheel_speeds, dtype=float))
-        return moment_weighted_projection(poly, force_robot, arm_robot, self.moment_priority)
+        return _moment_weighted_projection(poly, force_robot, arm_robot, self.moment_priority)

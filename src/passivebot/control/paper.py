@@ -17,9 +17,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from passivebot.control.virtual import world_frame
-from passivebot.errors import check_array, check_positive
-from passivebot.kinematics import _cross2
+from passivebot.control.virtual import _world_frame
+from passivebot.errors import check_array, check_mask, check_positive, check_scalar, check_vectors
+from passivebot.kinematics import _cross2, check_rotation
 
 __all__ = [
     "cannot_generate",
@@ -54,7 +54,17 @@ def feasibility_angle(velocities: ArrayLike, forces: ArrayLike) -> FloatArray:
     ndarray, shape (...)
         ``theta_i`` in ``[0, pi]`` rad; NaN where a velocity or a force is zero (the angle is
         undefined; :func:`cannot_generate` treats those robots as able).
+
+    Raises
+    ------
+    ValueError
+        If the inputs are not finite (..., 2) arrays whose leading dimensions broadcast.
     """
+    return _feasibility_angle(*check_vectors(("velocities", "forces"), velocities, forces))
+
+
+def _feasibility_angle(velocities: ArrayLike, forces: ArrayLike) -> FloatArray:
+    """Unchecked :func:`feasibility_angle`."""
     v = np.asarray(velocities, dtype=float)
     f = np.asarray(forces, dtype=float)
     den = np.linalg.norm(v, axis=-1) * np.linalg.norm(f, axis=-1)
@@ -82,7 +92,19 @@ def cannot_generate(velocities: ArrayLike, forces: ArrayLike, *, v_eps: float = 
     -------
     ndarray of bool, shape (...)
         True where the robot cannot generate its virtual force.
+
+    Raises
+    ------
+    ValueError
+        If the inputs are not finite (..., 2) arrays whose leading dimensions broadcast, or
+        ``v_eps < 0``.
     """
+    v, f = check_vectors(("velocities", "forces"), velocities, forces)
+    return _cannot_generate(v, f, check_positive("v_eps", v_eps, allow_zero=True))
+
+
+def _cannot_generate(velocities: ArrayLike, forces: ArrayLike, v_eps: float) -> BoolArray:
+    """Unchecked :func:`cannot_generate`."""
     v = np.asarray(velocities, dtype=float)
     f = np.asarray(forces, dtype=float)
     moving = np.linalg.norm(v, axis=-1) > v_eps
@@ -103,7 +125,18 @@ def unachievable_force(forces: ArrayLike, unable: ArrayLike) -> FloatArray:
     -------
     ndarray, shape (n, 2)
         ``F_i^un``, object frame, N.
+
+    Raises
+    ------
+    ValueError
+        If ``forces`` is not a finite (n, 2) array or ``unable`` not a bool array of shape (n,).
     """
+    (f,) = check_robot_arrays(("forces",), forces)
+    return _unachievable_force(f, check_mask("unable", unable, f.shape[:1]))
+
+
+def _unachievable_force(forces: ArrayLike, unable: ArrayLike) -> FloatArray:
+    """Unchecked :func:`unachievable_force`."""
     f = np.asarray(forces, dtype=float)
     return np.asarray(np.where(np.asarray(unable, dtype=bool)[..., None], f, 0.0))
 
@@ -124,7 +157,17 @@ def missing_moment(r_re: ArrayLike, unachievable: ArrayLike) -> float:
     -------
     float
         Missing moment, N m (positive counter-clockwise).
+
+    Raises
+    ------
+    ValueError
+        If the inputs are not finite arrays of the same shape (n, 2).
     """
+    return _missing_moment(*check_robot_arrays(("r_re", "unachievable"), r_re, unachievable))
+
+
+def _missing_moment(r_re: ArrayLike, unachievable: ArrayLike) -> float:
+    """Unchecked :func:`missing_moment`."""
     return float(np.sum(-_cross2(r_re, unachievable)))
 
 
@@ -150,7 +193,20 @@ def share_magnitude(missing: float, r_re: ArrayLike, unable: ArrayLike) -> float
     -------
     float
         ``|F_v^*|`` in N; 0 when no able robot has ``|r_re| > 0`` (no compensation).
+
+    Raises
+    ------
+    ValueError
+        If ``missing`` is not a finite number, ``r_re`` not a finite (n, 2) array or
+        ``unable`` not a bool array of shape (n,).
     """
+    m = check_scalar("missing", missing)
+    (r,) = check_robot_arrays(("r_re",), r_re)
+    return _share_magnitude(m, r, check_mask("unable", unable, r.shape[:1]))
+
+
+def _share_magnitude(missing: float, r_re: ArrayLike, unable: ArrayLike) -> float:
+    """Unchecked :func:`share_magnitude`."""
     arms = np.where(np.asarray(unable, dtype=bool), 0.0, np.linalg.norm(np.asarray(r_re, dtype=float), axis=-1))
     den = float(np.sum(arms))
     return abs(float(missing)) / den if den > 0.0 else 0.0
@@ -176,7 +232,17 @@ def lever_angle(r_re: ArrayLike) -> FloatArray:
     -------
     ndarray, shape (...)
         ``|theta_re|``, rad.
+
+    Raises
+    ------
+    ValueError
+        If ``r_re`` is not a finite (..., 2) array.
     """
+    return _lever_angle(check_array("r_re", r_re, last=(2,)))
+
+
+def _lever_angle(r_re: ArrayLike) -> FloatArray:
+    """Unchecked :func:`lever_angle`."""
     r = np.asarray(r_re, dtype=float)
     # arctan2(|r_x|, |r_y|) equals |atan(r_x / r_y)| and is defined for r_y = 0.
     return np.asarray(np.arctan2(np.abs(r[..., 0]), np.abs(r[..., 1])))
@@ -207,10 +273,23 @@ def compensation_components(share: float, r_re: ArrayLike, forces: ArrayLike, un
     -------
     ndarray, shape (n, 2)
         ``F_v^*``, object frame, N.
+
+    Raises
+    ------
+    ValueError
+        If ``share`` is not a finite number, ``r_re`` and ``forces`` not finite arrays of the
+        same shape (n, 2), or ``unable`` not a bool array of shape (n,).
     """
+    sh = check_scalar("share", share)
+    r, f = check_robot_arrays(("r_re", "forces"), r_re, forces)
+    return _compensation_components(sh, r, f, check_mask("unable", unable, r.shape[:1]))
+
+
+def _compensation_components(share: float, r_re: ArrayLike, forces: ArrayLike, unable: ArrayLike) -> FloatArray:
+    """Unchecked :func:`compensation_components`."""
     r = np.asarray(r_re, dtype=float)
     f = np.asarray(forces, dtype=float)
-    th = lever_angle(r)
+    th = _lever_angle(r)
     comp = share * np.stack([np.cos(th) * np.sign(f[..., 0]), np.sin(th) * np.sign(f[..., 1])], axis=-1)
     takes = ~np.asarray(unable, dtype=bool) & (np.linalg.norm(r, axis=-1) > 0.0)
     return np.asarray(np.where(takes[..., None], comp, 0.0))
@@ -230,8 +309,18 @@ def world_compensation(theta_o: ArrayLike, compensation_obj: ArrayLike) -> Float
     -------
     ndarray, shape (..., 2)
         ``F_v^*`` in the world frame, N.
+
+    Raises
+    ------
+    ValueError
+        On a non-finite value or a shape that does not fit
+        (:func:`passivebot.control.world_frame`).
     """
-    return world_frame(theta_o, compensation_obj)
+    return _world_frame(*check_rotation("theta_o", theta_o, "compensation_obj", compensation_obj))
+
+
+#: Unchecked :func:`world_compensation`.
+_world_compensation = _world_frame
 
 
 def final_virtual_force(pd_force_world: ArrayLike, compensation_world: ArrayLike) -> FloatArray:
@@ -248,7 +337,19 @@ def final_virtual_force(pd_force_world: ArrayLike, compensation_world: ArrayLike
     -------
     ndarray, shape (..., 2)
         Final ``G F_v``, N.
+
+    Raises
+    ------
+    ValueError
+        If the inputs are not finite (..., 2) arrays whose leading dimensions broadcast.
     """
+    return _final_virtual_force(
+        *check_vectors(("pd_force_world", "compensation_world"), pd_force_world, compensation_world)
+    )
+
+
+def _final_virtual_force(pd_force_world: ArrayLike, compensation_world: ArrayLike) -> FloatArray:
+    """Unchecked :func:`final_virtual_force`."""
     return np.asarray(np.asarray(pd_force_world, dtype=float) + np.asarray(compensation_world, dtype=float))
 
 
@@ -290,35 +391,54 @@ def paper_compensation(
     array([[-2.,  0.],
            [ 0.,  0.]])
     """
-    r, f, unable, _, share = missing_moment_share(r_re, velocities, virtual_forces, v_eps=v_eps)
-    return compensation_components(share, r, f, unable)
+    return _paper_compensation(*check_compensation_inputs(r_re, velocities, virtual_forces, v_eps))
+
+
+def _paper_compensation(
+    r_re: FloatArray, velocities: FloatArray, virtual_forces: FloatArray, v_eps: float
+) -> FloatArray:
+    """Unchecked :func:`paper_compensation`."""
+    unable, _, share = _missing_moment_share(r_re, velocities, virtual_forces, v_eps)
+    return _compensation_components(share, r_re, virtual_forces, unable)
+
+
+def check_robot_arrays(names: tuple[str, ...], *values: ArrayLike) -> tuple[FloatArray, ...]:
+    """One finite array per name, all of the same shape (n, 2): one row per robot."""
+    arrays = tuple(check_array(name, value, last=(2,)) for name, value in zip(names, values, strict=True))
+    first = arrays[0]
+    if first.ndim != 2 or any(a.shape != first.shape for a in arrays):
+        if len(arrays) == 1:
+            raise ValueError(f"{names[0]}: must have shape (n, 2), got shape {first.shape}")
+        shapes = ", ".join(str(a.shape) for a in arrays)
+        raise ValueError(f"{', '.join(names)}: must all have shape (n, 2), got {shapes}")
+    return arrays
 
 
 def check_robot_vectors(
     r_re: ArrayLike, velocities: ArrayLike, virtual_forces: ArrayLike
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Lever arms, velocities and virtual forces, each finite and of the same shape (n, 2)."""
-    r = check_array("r_re", r_re, last=(2,))
-    v = check_array("velocities", velocities, last=(2,))
-    f = check_array("virtual_forces", virtual_forces, last=(2,))
-    if r.ndim != 2 or v.shape != r.shape or f.shape != r.shape:
-        raise ValueError(
-            f"r_re, velocities, virtual_forces: must all have shape (n, 2), got {r.shape}, {v.shape}, {f.shape}"
-        )
+    r, v, f = check_robot_arrays(("r_re", "velocities", "virtual_forces"), r_re, velocities, virtual_forces)
     return r, v, f
 
 
-def missing_moment_share(
-    r_re: ArrayLike, velocities: ArrayLike, virtual_forces: ArrayLike, *, v_eps: float = 0.0
-) -> tuple[FloatArray, FloatArray, NDArray[np.bool_], float, float]:
-    """The checked inputs, the unable robots, the missing moment and its share (eqs. 18–23).
+def check_compensation_inputs(
+    r_re: ArrayLike, velocities: ArrayLike, virtual_forces: ArrayLike, v_eps: float
+) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+    """The checked inputs of a compensation rule: :func:`check_robot_vectors` and ``v_eps >= 0``."""
+    r, v, f = check_robot_vectors(r_re, velocities, virtual_forces)
+    return r, v, f, check_positive("v_eps", v_eps, allow_zero=True)
+
+
+def _missing_moment_share(
+    r_re: FloatArray, velocities: FloatArray, virtual_forces: FloatArray, v_eps: float
+) -> tuple[BoolArray, float, float]:
+    """The unable robots, the missing moment and its share (eqs. 18–23), inputs unchecked.
 
     The common first half of :func:`paper_compensation` and of our controller's compensation.
 
     Returns
     -------
-    r, f : ndarray, shape (n, 2)
-        Checked lever arms and virtual forces.
     unable : ndarray of bool, shape (n,)
         Eq. 18.
     n_un : float
@@ -326,9 +446,7 @@ def missing_moment_share(
     share : float
         ``|F_v^*|``, eqs. 22–23.
     """
-    r, v, f = check_robot_vectors(r_re, velocities, virtual_forces)
-    check_positive("v_eps", v_eps, allow_zero=True)
-    unable = cannot_generate(v, f, v_eps=v_eps)
-    n_un = float(missing_moment(r, unachievable_force(f, unable)))
-    share = float(share_magnitude(n_un, r, unable))
-    return r, f, unable, n_un, share
+    unable = _cannot_generate(velocities, virtual_forces, v_eps)
+    n_un = float(_missing_moment(r_re, _unachievable_force(virtual_forces, unable)))
+    share = float(_share_magnitude(n_un, r_re, unable))
+    return unable, n_un, share

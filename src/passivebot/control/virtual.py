@@ -12,8 +12,8 @@ import weakref
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from passivebot.errors import check_array
-from passivebot.kinematics import _body_from_world, _world_from_body
+from passivebot.errors import check_array, check_vectors
+from passivebot.kinematics import _body_from_world, _world_from_body, check_rotation
 
 __all__ = ["as_gain", "object_frame", "virtual_force", "world_frame"]
 
@@ -86,9 +86,24 @@ def virtual_force(
     -------
     ndarray, shape (..., 2)
         Virtual force, world frame, N.
+
+    Raises
+    ------
+    ValueError
+        On a gain that is not a positive semi-definite scalar or (2, 2) matrix (:func:`as_gain`),
+        or positions and velocities that are not finite (..., 2) arrays whose leading
+        dimensions broadcast.
     """
     Kp = as_gain("kp", kp)
     Kd = as_gain("kd", kd)
+    vectors = check_vectors(("q_desired", "q", "qdot_desired", "qdot"), q_desired, q, qdot_desired, qdot)
+    return _virtual_force(Kp, Kd, *vectors)
+
+
+def _virtual_force(
+    Kp: FloatArray, Kd: FloatArray, q_desired: ArrayLike, q: ArrayLike, qdot_desired: ArrayLike, qdot: ArrayLike
+) -> FloatArray:
+    """Unchecked :func:`virtual_force`; ``Kp``, ``Kd`` are (2, 2) matrices from :func:`as_gain`."""
     e = np.asarray(q_desired, dtype=float) - np.asarray(q, dtype=float)
     edot = np.asarray(qdot_desired, dtype=float) - np.asarray(qdot, dtype=float)
     return np.asarray(e @ Kp.T + edot @ Kd.T)
@@ -100,7 +115,8 @@ def object_frame(theta_o: ArrayLike, vec_world: ArrayLike) -> FloatArray:
     Parameters
     ----------
     theta_o : float or array-like
-        Object heading, rad (broadcast against the leading dimensions of ``vec_world``).
+        Object heading, rad (broadcast against the leading dimensions of ``vec_world``, at
+        most ``vec_world.ndim`` dimensions).
     vec_world : array-like, shape (..., 2)
         Velocities (m/s) or forces (N) in the world frame.
 
@@ -108,10 +124,23 @@ def object_frame(theta_o: ArrayLike, vec_world: ArrayLike) -> FloatArray:
     -------
     ndarray, shape (..., 2)
         The same vectors in the object frame.
+
+    Raises
+    ------
+    ValueError
+        On a non-finite value or a shape that does not fit.
     """
-    return _body_from_world(theta_o, vec_world)
+    return _body_from_world(*check_rotation("theta_o", theta_o, "vec_world", vec_world))
 
 
 def world_frame(theta_o: ArrayLike, vec_object: ArrayLike) -> FloatArray:
-    """Object-frame vectors (..., 2) in the world frame: ``R(theta_o) v`` (inverse of eq. 17)."""
-    return _world_from_body(theta_o, vec_object)
+    """Object-frame vectors (..., 2) in the world frame: ``R(theta_o) v`` (inverse of eq. 17).
+
+    Parameters and errors as :func:`object_frame`.
+    """
+    return _world_from_body(*check_rotation("theta_o", theta_o, "vec_object", vec_object))
+
+
+#: Unchecked :func:`object_frame` and :func:`world_frame`, for callers whose inputs are valid.
+_object_frame = _body_from_world
+_world_frame = _world_from_body
