@@ -104,29 +104,6 @@ TRUSTED: dict[str, str] = {
 }
 
 
-#: Measured gaps, (function, argument position): these accept the bad input silently or fail
-#: with a bare numpy broadcasting error (the
-#: per-equation and frame helpers sit in the controller's inner loop and leave validation to
-#: the composite entry points: paper_compensation, signed_compensation, allocate_brakes,
-#: RobotController.step). Strict xfail: fixing one makes its test XPASS and fail, so the list
-#: can only shrink.
-KNOWN_GAPS: dict[str, frozenset[tuple[str, int]]] = {
-    "nan_is_a_value_error": frozenset(
-        {
-        }
-    ),
-    "non_array_arguments_of_the_wrong_type": frozenset(
-        {
-            ("passivebot.plant.simulate_regularised", -1),
-        }
-    ),
-    "wrong_shape_is_a_clear_error": frozenset(
-        {
-        }
-    ),
-}
-
-
 def public_functions() -> dict[str, Callable[..., Any]]:
     out: dict[str, Callable[..., Any]] = {}
     for name in MODULES:
@@ -197,21 +174,13 @@ def _rejects(call: Callable[[], Any], *, nan: bool) -> str | None:
     return "accepted silently"
 
 
-def _judge(kind: str, name: str, position: int, problem: str | None) -> None:
-    if (name, position) in KNOWN_GAPS.get(kind, frozenset()):
-        if problem is None:
-            pytest.fail(f"{name} argument {position} is validated now: remove it from KNOWN_GAPS[{kind!r}]")
-        pytest.xfail(f"known gap: {name} argument {position}: {problem}")
-    assert problem is None, f"{name} argument {position}: {problem}"
-
-
 @pytest.mark.parametrize(("name", "position"), CASES)
 def test_nan_is_a_value_error(name: str, position: int) -> None:
     ex = EXAMPLES[name]
     args = list(ex.args)
     args[position] = _nan_like(args[position])
     problem = _rejects(lambda: _call(name, tuple(args), ex.kwargs), nan=True)
-    _judge("nan_is_a_value_error", name, position, problem)
+    assert problem is None, f"{name} argument {position}: {problem}"
 
 
 @pytest.mark.parametrize(("name", "position"), CASES)
@@ -220,7 +189,7 @@ def test_wrong_shape_is_a_clear_error(name: str, position: int) -> None:
     args = list(ex.args)
     args[position] = _wrong_shape(args[position])
     problem = _rejects(lambda: _call(name, tuple(args), ex.kwargs), nan=False)
-    _judge("wrong_shape_is_a_clear_error", name, position, problem)
+    assert problem is None, f"{name} argument {position}: {problem}"
 
 
 @pytest.mark.parametrize("name", sorted(EXAMPLES))
@@ -235,7 +204,7 @@ def test_non_array_arguments_of_the_wrong_type(name: str) -> None:
             p = _rejects(lambda args=args: _call(name, tuple(args), ex.kwargs), nan=False)
             if p is not None:
                 problems.append(f"argument {i}: {p}")
-    _judge("non_array_arguments_of_the_wrong_type", name, -1, "; ".join(problems) or None)
+    assert not problems, f"{name}: {'; '.join(problems)}"
 
 
 def test_trusted_kernels_sit_behind_validating_entry_points() -> None:

@@ -122,7 +122,17 @@ def simulate_regularised(
         Solver tolerances.
     t_eval : array-like, optional
         Output times (default: the solver's steps).
+
+    Raises
+    ------
+    TypeError
+        If ``params`` is not a :class:`PlantParams`.
+    ValueError
+        On a non-positive ``t_end`` or ``eps``, an unknown ``method``, or a state, brake level
+        or force array of the wrong shape or not finite.
     """
+    if not isinstance(params, PlantParams):
+        raise TypeError(f"params: must be a PlantParams, got {type(params).__name__}")
     t_end = check_positive("t_end", t_end)
     eps = check_positive("eps", eps)
     if method not in ("Radau", "BDF", "LSODA"):
