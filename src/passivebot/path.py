@@ -31,7 +31,6 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import CubicSpline
 
 from passivebot.errors import check_array, check_positive
 from passivebot.kinematics import cross2
@@ -717,6 +716,9 @@ class Spline(Path):
                 raise ValueError(f"waypoints: a closed spline needs at least 3 distinct points, got {w.shape[0] - 1}")
         chords = np.hypot(*np.diff(w, axis=0).T)
         u = np.concatenate([[0.0], np.cumsum(chords)])
+        # Imported here: scipy.interpolate costs ~50 MB of RSS and a spline path is rare.
+        from scipy.interpolate import CubicSpline
+
         self._cs = CubicSpline(u, w, bc_type="periodic" if self._closed else bc_type, axis=0)
         self._d1 = self._cs.derivative(1)
         self._d2 = self._cs.derivative(2)

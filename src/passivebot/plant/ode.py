@@ -15,7 +15,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.integrate import solve_ivp
 
 from passivebot.errors import check_array, check_positive
 from passivebot.plant.model import PlantModel
@@ -152,6 +151,10 @@ def simulate_regularised(
 
     y0 = np.concatenate([q, v, [0.0, 0.0]])
     te = None if t_eval is None else np.asarray(t_eval, dtype=float)
+    # Imported here: scipy.integrate costs ~50 MB of RSS in every simulation that imports the
+    # plant, and only this cross-check uses it.
+    from scipy.integrate import solve_ivp
+
     sol = solve_ivp(rhs, (0.0, t_end), y0, method=method, rtol=rtol, atol=atol, t_eval=te)
     if not sol.success:
         raise RuntimeError(f"regularised ODE: solver failed: {sol.message}")
