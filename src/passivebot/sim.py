@@ -149,8 +149,10 @@ class Simulation:
         self.n_steps = math.ceil(scenario.duration / dt - 1e-9)
         self._finish_s = self.path.length - FINISH_TOLERANCE
 
-        self._rec: dict[str, _Column] = {key: _Column() for key in _RECORDED}
-        self._control_feasible = _Column()
+        # Samples at every record_every-th step, and the last one (completion or the end).
+        n_records = self.n_steps // self.record_every + 2
+        self._rec: dict[str, _Column] = {key: _Column(n_records) for key in _RECORDED}
+        self._control_feasible = _Column(self.n_steps // self.control_every + 2)
         self.commands: FloatArray = np.zeros((n, k))
         zero2 = np.zeros(2)
         self._outputs: list[ControlOutput] = [ControlOutput(np.zeros(k), zero2, zero2, zero2, False) for _ in range(n)]
@@ -283,8 +285,8 @@ class Simulation:
             raise RuntimeError("finish: the run is not done; keep calling advance()")
         scenario, n = self.scenario, self.n_robots
         arrays = {key: val.array() for key, val in self._rec.items()}
-        arrays["feasible"] = arrays["feasible"].astype(bool)
-        cf = self._control_feasible.array().astype(bool).reshape(-1, n)
+        arrays["feasible"] = arrays["feasible"].astype(bool, copy=False)
+        cf = self._control_feasible.array().astype(bool, copy=False).reshape(-1, n)
         length = self.path.length
         n_points = max(200, math.ceil(length / _PATH_SAMPLE_SPACING) + 1)
         path_points = np.asarray(self.path.point(np.linspace(0.0, length, n_points)), dtype=float)
@@ -369,18 +371,29 @@ def simulate(
 
 
 class _Column:
-    """A growing array of equal-shaped samples, stored in preallocated chunks.
+    """A growing array of equal-shaped samples in one buffer sized up front for the whole run.
 
-    A list of small numpy arrays costs about 100 bytes of object overhead per sample and per
-    field, which made a one-hour run grow by ~700 MB; chunks hold only the numbers. The values
-    (and so every result) are the same as ``np.asarray(list_of_samples)``.
+    The number of samples is known when the run starts (``duration``, ``record_rate``), so
+    the buffer is allocated once, on the first sample, with room for all of them: its pages
+    become resident only as they are written, and :meth:`array` hands the buffer itself back
+    (the unwritten tail of a run that ended early is released, in place). An earlier recorder
+    kept chunks and concatenated them at the end, which held every sample twice at the peak;
+    a list of small numpy arrays cost ~100 bytes of object overhead per sample and field. The
+    values (and so every result) are those of ``np.asarray(list_of_samples)``.
+
+    Parameters
+    ----------
+    capacity : int
+        Expected number of samples; more still fit (the buffer grows), at the cost of a
+        reallocation.
     """
 
-    _CHUNK = 4096
+    #: Preallocate at most this many samples (4 Mi: 11.6 h at 100 Hz), then grow.
+    _MAX_PREALLOC = 1 << 22
 
-    def __init__(self) -> None:
-        self._chunks: list[NDArray[Any]] = []
-        self._fill = 0
+    def __init__(self, capacity: int) -> None:
+        self._capacity = min(max(1, int(capacity)), self._MAX_PREALLOC)
+        self._buf: NDArray[Any] | None = None
         self._len = 0
 
     def __len__(self) -> int:
@@ -388,19 +401,29 @@ class _Column:
 
     def append(self, value: Any) -> None:
         v = np.asarray(value)
-        if not self._chunks or self._fill == self._CHUNK:
-            self._chunks.append(np.empty((self._CHUNK, *v.shape), dtype=v.dtype))
-            self._fill = 0
-        self._chunks[-1][self._fill] = v
-        self._fill += 1
+        if self._buf is None:
+            self._buf = np.empty((self._capacity, *v.shape), dtype=v.dtype)
+        elif self._len == self._buf.shape[0]:
+            self._resize(2 * self._len)
+        self._buf[self._len] = v
         self._len += 1
 
+    def _resize(self, rows: int) -> None:
+        # In place (realloc, i.e. mremap for a large buffer: no copy of the samples). No view
+        # of the buffer is ever handed out before the run ends, so refcheck is not needed.
+        assert self._buf is not None
+        self._buf.resize((rows, *self._buf.shape[1:]), refcheck=False)
+
     def array(self) -> NDArray[Any]:
-        """All samples, shape (len, *sample_shape); (0,) float when empty, like ``np.asarray([])``."""
-        if not self._chunks:
+        """All samples, shape (len, *sample_shape); (0,) float when empty, like ``np.asarray([])``.
+
+        The buffer itself, not a copy: call once, when the recording is over.
+        """
+        if self._buf is None:
             return np.asarray([])
-        *full, last = self._chunks
-        return np.concatenate([*full, last[: self._fill]], axis=0)
+        if self._len < self._buf.shape[0]:
+            self._resize(self._len)
+        return self._buf
 
 
 _RECORDED = (
