@@ -19,6 +19,7 @@ import math
 import os
 import shutil
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -418,21 +419,26 @@ def compute_metrics(
         ``peak_brake_deceleration_mps2`` = max over samples of ``|sum_k brake_force_k| /
         moving_mass`` (None without both).
     """
+    # The (T, n, k) product first and dropped at once: of a one-hour run it is ~17 MB, and it
+    # should not sit beside the other temporaries at the peak of the run's memory.
+    power = np.asarray(brake_torques, dtype=float) * np.asarray(wheel_speeds, dtype=float)
+    max_power = float(np.max(power)) if power.size else 0.0
+    del power
     tt = np.asarray(t, dtype=float)
     e = np.asarray(position_error, dtype=float)
     eo = np.degrees(np.abs(np.asarray(orientation_error, dtype=float)))
     fh = np.linalg.norm(np.asarray(human_force, dtype=float), axis=-1)
-    fa = np.linalg.norm(np.asarray(assist_force, dtype=float), axis=-1).sum(axis=-1)
+    fa = _per_sample(_force_sum, np.asarray(assist_force, dtype=float))
     ke = np.asarray(kinetic_energy, dtype=float)
     work = np.asarray(human_work, dtype=float)
     diss = np.asarray(dissipation, dtype=float)
-    power = np.asarray(brake_torques, dtype=float) * np.asarray(wheel_speeds, dtype=float)
     cf = np.asarray(control_feasible, dtype=bool)
     infeasible = float(np.mean(~np.all(cf, axis=-1))) if cf.shape[0] > 0 else 0.0
     peak_decel: float | None = None
     if brake_force is not None and moving_mass is not None:
-        total = np.asarray(brake_force, dtype=float).sum(axis=-2)  # (T, 2): all robots together
-        peak_decel = float(np.max(np.linalg.norm(total, axis=-1))) / float(moving_mass) if total.size else 0.0
+        bf = np.asarray(brake_force, dtype=float)
+        total = _per_sample(_total_force, bf)  # (T,): |sum_k brake_force_k|
+        peak_decel = float(np.max(total)) / float(moving_mass) if bf.size else 0.0
     return {
         "rms_position_error_m": float(np.sqrt(np.mean(e**2))),
         "max_position_error_m": float(np.max(e)),
@@ -447,6 +453,31 @@ def compute_metrics(
         "mean_assist_force_N": float(np.mean(fa)),
         "infeasible_fraction": infeasible,
         "energy_balance_error_J": float(np.max(np.abs(ke - ke[0] + diss - work))),
-        "max_brake_power_W": float(np.max(power)) if power.size else 0.0,
+        "max_brake_power_W": max_power,
         "peak_brake_deceleration_mps2": peak_decel,
     }
+
+
+# Samples per block of :func:`_per_sample`.
+_BLOCK = 1 << 14
+
+
+def _per_sample(fn: Callable[[FloatArray], FloatArray], a: FloatArray) -> FloatArray:
+    """``fn(a)`` for an ``fn`` that maps (T, n, 2) to one value per sample (T,), a block of
+    samples at a time: each value comes from the same operations on its own sample whatever
+    the block, so the result is that of ``fn(a)`` bit for bit, without its (T, n, 2)
+    temporaries (tens of MB for an hour at 100 Hz). Other shapes: ``fn(a)`` itself."""
+    if a.ndim != 3:
+        return np.asarray(fn(a), dtype=float)
+    out = np.empty(a.shape[0])
+    for i in range(0, a.shape[0], _BLOCK):
+        out[i : i + _BLOCK] = fn(a[i : i + _BLOCK])
+    return out
+
+
+def _force_sum(f: FloatArray) -> FloatArray:
+    return np.asarray(np.linalg.norm(f, axis=-1).sum(axis=-1))
+
+
+def _total_force(f: FloatArray) -> FloatArray:
+    return np.asarray(np.linalg.norm(f.sum(axis=-2), axis=-1))  # all robots together
