@@ -13,7 +13,8 @@ draws (from ``numpy.random.default_rng(sample_seed)``, so a sweep is reproducibl
 run for every controller and every seed ``scenario.seed + 0 .. seeds - 1``.
 
 :func:`run_sweep` runs the cases on an executor (a local process pool, or a Dask cluster: both
-through the same ``submit`` / completion loop) and writes, in ``out``:
+through the same ``submit`` / completion loop), longest first (``duration / dt``), and writes,
+in ``out``:
 
 * ``cases/<case_id>.json`` – one row per finished case, written atomically (a temporary file
   then ``os.replace``) as soon as the case finishes, so an interrupted sweep loses no finished
@@ -23,6 +24,10 @@ through the same ``submit`` / completion loop) and writes, in ``out``:
   order.
 
 A case that raises is recorded with ``status = "error"`` and its message; the sweep goes on.
+
+The local pool's workers are forked from a fork server that has imported the simulation and
+loaded its compiled kernels once (:mod:`passivebot._sweep_worker`), with the BLAS, OpenMP and
+numba thread pools pinned to one thread each (the workers already fill the cores).
 """
 
 from __future__ import annotations
@@ -450,15 +455,42 @@ class SweepSummary:
     wall_time_s: float
 
 
+#: Thread pools of the numeric libraries, pinned to one thread in the sweep's workers.
+_THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
 def _local_submit(workers: int) -> tuple[Any, Callable[..., Any], Callable[[Iterable[Any]], Iterable[Any]]]:
-    # Workers forked from a fresh server process that read OPENBLAS_NUM_THREADS=1 before numpy
-    # loaded (this process may have loaded it already): a multithreaded BLAS on tiny matrices
-    # only oversubscribes the cores the workers share.
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    # A case is a chain of tiny matrix operations and the workers already fill the cores: a
+    # multithreaded BLAS (or OpenMP, or numba's pool) in each worker only oversubscribes them.
+    # The thread counts are read when the libraries load, so they are set here, before the fork
+    # server (and through it every worker) starts; this process may have loaded them already.
+    for key in _THREAD_ENV:
+        os.environ.setdefault(key, "1")
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["passivebot.sim"])
+    # The fork server (one per process, reused by every later pool) imports the simulation and
+    # loads the compiled kernels once (passivebot._sweep_worker); workers are forked warm.
+    ctx.set_forkserver_preload(["passivebot._sweep_worker"])
     ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
     return ex, ex.submit, as_completed
+
+
+def _longest_first(scenario_data: Mapping[str, Any], cases: Sequence[Case]) -> list[Case]:
+    """The cases by decreasing simulated steps (``duration / dt``, overridden or not), stable.
+
+    Handing the longest cases out first keeps a long one from running alone at the end while
+    the other workers idle (a run that completes early is shorter than this estimate).
+    """
+
+    def steps(case: Case) -> float:
+        ov = dict(case.overrides)
+        try:
+            return float(ov.get("duration", scenario_data.get("duration", 0.0))) / float(
+                ov.get("dt", scenario_data.get("dt", 1.0))
+            )
+        except (TypeError, ValueError, ZeroDivisionError):  # a bad value: the case will say so
+            return 0.0
+
+    return sorted(cases, key=steps, reverse=True)
 
 
 def run_sweep(
@@ -528,7 +560,7 @@ def run_sweep(
         client = dask_address if isinstance(dask_address, Client) else Client(dask_address)
         try:
             # Same loop as the local pool: submit every case, write each row as it comes back.
-            futures = [client.submit(run_case, data, c, pure=False) for c in todo]
+            futures = [client.submit(run_case, data, c, pure=False) for c in _longest_first(data, todo)]
             for fut in dask_completed(futures):
                 finish(fut.result())
         finally:
@@ -541,7 +573,7 @@ def run_sweep(
         n = min(len(todo), workers or os.cpu_count() or 1)
         ex, submit, completed = _local_submit(n)
         try:
-            futs: list[Future[dict[str, Any]]] = [submit(run_case, data, c) for c in todo]
+            futs: list[Future[dict[str, Any]]] = [submit(run_case, data, c) for c in _longest_first(data, todo)]
             for fut in completed(futs):
                 finish(fut.result())
         finally:
