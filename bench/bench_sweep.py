@@ -1,31 +1,59 @@
-"""Parallel efficiency of a sweep: the same cases on 2 worker processes vs 1 (wall time)."""
+"""Parallel efficiency of a sweep: the same cases on 2 worker processes vs 1 (wall time).
+
+Each sweep runs in a fresh process (``python -c``), through the public ``run_sweep`` with
+``workers=1`` and ``workers=2`` (both a process pool, the same code path), as ``passivebot
+sweep -j N`` would: both pay the pool's start-up (the fork server importing the simulation and
+loading the compiled kernels), and neither inherits it from the other.
+
+The cases: 3 human speeds x 4 durations (2 to 5 s, so the cases differ in length; the paper
+path is long enough that none completes early) = 12 cases, ~42 simulated seconds. Eight equal
+4 s cases (the earlier set) were ~18 s of work against ~1.5 s of serial start-up, so the
+start-up alone capped the efficiency near 0.93 on an idle machine; this set keeps the bench
+under a minute and the start-up under a tenth of the work.
+
+Supporting figures: ``sweep_startup_s`` (the 1-worker wall time not spent in cases: pool
+start-up and the per-case writes) and ``sweep_case_slowdown`` (mean wall time of a case on 2
+workers over 1 worker: 1 on an idle machine; above 1 the two workers competed for cores with
+each other or with other processes, which no sweep code can win back).
+"""
 
 from __future__ import annotations
 
-import tempfile
-import time
+from common import child_json
 
-from common import scenario_with_robots
+_SWEEP_CHILD = """
+import json, sys, tempfile, time
+from passivebot.scenario import load_scenario
+from passivebot.sweep import build_cases, parse_param, run_sweep
+workers, speeds, durations = int(sys.argv[1]), sys.argv[2], sys.argv[3]
+data = load_scenario("paper").model_dump(mode="json")
+params = [parse_param(f"human.speed={speeds}"), parse_param(f"duration={durations}")]
+cases = build_cases(data, params, ["distributed"])
+with tempfile.TemporaryDirectory() as out:
+    t0 = time.perf_counter()
+    s = run_sweep(data, cases, out, workers=workers, parquet=False)
+    wall = time.perf_counter() - t0
+print(json.dumps({"wall": wall, "failed": s.failed, "case_s": [r["wall_time_s"] for r in s.rows]}))
+"""
 
 
-def sweep_seconds(workers: int, n_cases: int, duration: float) -> float:
-    """Wall seconds of a fresh sweep of ``n_cases`` paper runs of ``duration`` s on ``workers``."""
-    from passivebot.sweep import build_cases, parse_param, run_sweep
-
-    data = scenario_with_robots(2, duration=duration).model_dump(mode="json")
-    speeds = ",".join(f"{0.2 + 0.3 * i / max(1, n_cases - 1):.4f}" for i in range(n_cases))
-    cases = build_cases(data, [parse_param(f"human.speed={speeds}")], ["distributed"])
-    with tempfile.TemporaryDirectory() as out:
-        t0 = time.perf_counter()
-        summary = run_sweep(data, cases, out, workers=workers, parquet=False)
-        wall = time.perf_counter() - t0
-    if summary.failed:
-        raise RuntimeError(f"sweep bench: {summary.failed} cases failed")
-    return wall
+def sweep_run(workers: int, speeds: str, durations: str) -> dict[str, float]:
+    """Wall seconds of a fresh sweep on ``workers`` and the mean wall seconds of its cases."""
+    d = child_json(_SWEEP_CHILD, workers, speeds, durations)
+    if d["failed"]:
+        raise RuntimeError(f"sweep bench: {d['failed']} cases failed")
+    cases = d["case_s"]
+    return {"wall": float(d["wall"]), "case_sum": float(sum(cases)), "case_mean": float(sum(cases) / len(cases))}
 
 
 def run(tiny: bool = False) -> dict[str, float]:
-    n_cases, duration = (2, 0.1) if tiny else (8, 4.0)
-    t1 = sweep_seconds(1, n_cases, duration)
-    t2 = sweep_seconds(2, n_cases, duration)
-    return {"sweep_1_worker_s": t1, "sweep_2_workers_s": t2, "sweep_parallel_efficiency": t1 / (2.0 * t2)}
+    speeds, durations = ("0.3,0.4", "0.1") if tiny else ("0.2,0.35,0.5", "2,3,4,5")
+    r1 = sweep_run(1, speeds, durations)
+    r2 = sweep_run(2, speeds, durations)
+    return {
+        "sweep_1_worker_s": r1["wall"],
+        "sweep_2_workers_s": r2["wall"],
+        "sweep_parallel_efficiency": r1["wall"] / (2.0 * r2["wall"]),
+        "sweep_startup_s": max(0.0, r1["wall"] - r1["case_sum"]),
+        "sweep_case_slowdown": r2["case_mean"] / r1["case_mean"],
+    }

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import platform
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -58,3 +61,14 @@ def scenario_with_robots(n: int, **overrides: Any) -> Any:
         ang = [2 * math.pi * i / n + 0.5 * math.pi for i in range(n)]
         ov["robots"] = [{"attachment": [0.5 * math.cos(a), 0.25 * math.sin(a)]} for a in ang]
     return sc.with_overrides(ov) if ov else sc
+
+
+def child_json(code: str, *args: object) -> dict[str, Any]:
+    """Run ``python -c code args...`` in a fresh process (one-thread BLAS/OpenMP, like the
+    Makefile) and return the JSON object on the last line of its output."""
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    out = subprocess.run(
+        [sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True, env=env, check=True
+    )
+    d: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
+    return d
