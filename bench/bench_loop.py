@@ -7,24 +7,22 @@
 * ``scaling_exponent``: slope of log(closed-loop step cost) against log(n), n = 2 … 64.
 * ``realtime_factor_paper``: simulated seconds per wall second of ``simulate(paper)``,
   recording at 100 Hz (its built-in rate).
-* ``peak_rss_mb_1h``: peak resident memory of a run on the closed loop path (which never
-  finishes early) recorded at 100 Hz, measured in fresh processes at two durations and
-  extrapolated linearly to one simulated hour (a real hour is ~an hour of CPU; the recorder's
-  memory is linear in the number of samples).
+* ``peak_rss_mb_1h``: peak resident memory of a one-hour run on the closed loop path (which
+  never finishes early) recorded at 100 Hz (360 000 samples): the peak RSS of two shorter runs
+  in fresh processes, extrapolated linearly in the number of samples (a real hour is ~half an
+  hour of CPU; the memory is linear in the samples: :func:`peak_rss_1h`). Reported with it:
+  ``rss_baseline_mb`` (after the imports and numba's kernels, which a run does not grow) and
+  ``rss_bytes_per_sample`` (the measured slope).
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import subprocess
-import sys
 import time
 
 import numpy as np
 
-from common import best_time, scenario_with_robots
+from common import best_time, child_json, scenario_with_robots
 
 _MJ_XML = """
 <mujoco>
@@ -108,24 +106,52 @@ def realtime_factor(duration: float | None) -> float:
 _RSS_CHILD = """
 import json, os, resource, sys
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+def rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
 from passivebot.scenario import load_scenario
 from passivebot.sim import simulate
-sc = load_scenario("paper").with_overrides({"path": {"kind": "loop"}, "duration": float(sys.argv[1])})
-res = simulate(sc)
-with open("/proc/self/statm") as f:
-    now = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+sc = load_scenario("paper").with_overrides({"path": {"kind": "loop"}})
+simulate(sc.with_overrides({"duration": 0.02}))  # imports, numba's cache loaded: the baseline
+base = rss_mb()
+run = sc.with_overrides({"duration": float(sys.argv[1]), "record_rate": 1.0 / sc.dt})
+res = simulate(run)
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-print(json.dumps({"t": float(res.t[-1]), "rss_mb": peak, "now_mb": now}))
+print(json.dumps({"samples": len(res.t), "base_mb": base, "peak_mb": peak}))
 """
 
+#: Samples of one simulated hour at the paper's 100 Hz.
+SAMPLES_1H = 360_000
 
-def peak_rss_mb(duration: float) -> tuple[float, float, float]:
-    """(simulated seconds, peak RSS, RSS at the end, MB) of a fresh process running ``duration`` s."""
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-    out = subprocess.run([sys.executable, "-c", _RSS_CHILD, str(duration)], capture_output=True, text=True,
-                         env=env, check=True)
-    d = json.loads(out.stdout.strip().splitlines()[-1])
-    return float(d["t"]), float(d["rss_mb"]), float(d["now_mb"])
+
+def rss_run(duration: float) -> dict[str, float]:
+    """A fresh process: RSS after a tiny warm-up run (imports, numba's cache), then the peak
+    RSS (MB) of a ``duration`` s loop run recording every plant step, and its sample count."""
+    return {k: float(v) for k, v in child_json(_RSS_CHILD, duration).items()}
+
+
+def peak_rss_1h(d1: float, d2: float) -> dict[str, float]:
+    """Peak RSS of a one-hour run at 100 Hz, measured and extrapolated in the sample count.
+
+    Two fresh processes run ``d1`` and ``d2`` s recording every plant step (1/dt = 1 kHz: the
+    same bytes per sample as at 100 Hz, ten times the samples per CPU second); the slope of
+    their peak RSS against the number of samples is the memory of one sample, recorder and
+    result together (the result is the recorder's buffer, so that is all of it, with the
+    per-sample temporaries of the metrics), and ``peak(d2) + slope * (360 000 - samples(d2))``
+    is the hour's peak. Not in the slope: the control steps' feasibility flags (2 bytes per
+    robot pair and 5 ms step, 1.4 MB an hour). The baseline (imports, numba's compiled
+    kernels) is reported apart; it does not grow with the run.
+    """
+    r1, r2 = rss_run(d1), rss_run(d2)
+    slope = max(0.0, (r2["peak_mb"] - r1["peak_mb"]) / (r2["samples"] - r1["samples"]))
+    return {
+        "rss_baseline_mb": r2["base_mb"],
+        "rss_bytes_per_sample": slope * 2**20,
+        "peak_rss_mb_short": r2["peak_mb"],
+        "peak_rss_mb_1h": r2["peak_mb"] + slope * (SAMPLES_1H - r2["samples"]),
+    }
 
 
 def run(tiny: bool = False) -> dict[str, float]:
@@ -142,12 +168,5 @@ def run(tiny: bool = False) -> dict[str, float]:
         out[f"closed_loop_step_us_n{n}"] = c * 1e6
     out["scaling_exponent"] = float(np.polyfit(np.log(ns), np.log(costs), 1)[0])
     out["realtime_factor_paper"] = realtime_factor(0.2 if tiny else None)
-    d1, d2 = (0.2, 0.6) if tiny else (20.0, 60.0)
-    (t1, _, e1), (t2, p2, e2) = peak_rss_mb(d1), peak_rss_mb(d2)
-    # What a run keeps grows with its samples: the end-of-run RSS, extrapolated linearly in
-    # time; the start-up peak (imports, compilation) may be higher than a short run's end.
-    growth = max(0.0, (e2 - e1) / (t2 - t1))
-    out["peak_rss_mb_short"] = p2
-    out["rss_growth_mb_per_sim_hour"] = growth * 3600.0
-    out["peak_rss_mb_1h"] = max(p2, e2 + growth * (3600.0 - t2))
+    out.update(peak_rss_1h(*((0.2, 0.6) if tiny else (5.0, 30.0))))
     return out
