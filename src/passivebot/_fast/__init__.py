@@ -7,7 +7,8 @@ a kernel only when :data:`ENABLED` (numba importable and ``PASSIVEBOT_NO_NUMBA``
 otherwise keep their vectorised numpy code, which is faster than an interpreted kernel; the
 two agree to rounding (about 1e-15 relative: numpy's small matrix products sum in another
 order), which ``tests/test_fast.py`` checks, and the kernels agree with their own interpreted
-source bit for bit.
+source bit for bit. Where there is no vectorised form to keep (one brake allocation), the
+fallback is the interpreted kernel itself.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import os
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-__all__ = ["DISABLE_ENV", "ENABLED", "HAVE_NUMBA", "jit"]
+__all__ = ["DISABLE_ENV", "ENABLED", "HAVE_NUMBA", "entry_point", "jit", "jit_typed"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -45,3 +46,37 @@ def jit(fn: F) -> F:
         return fn
     compiled: Any = _numba.njit(cache=True, nogil=True)(fn)
     return compiled
+
+
+def jit_typed(signature: Callable[[Any], Any]) -> Callable[[F], F]:
+    """Like :func:`jit`, for the one signature ``signature(numba.types)``, compiled when decorated.
+
+    Arguments that do not convert to it (another dtype, number of dimensions) raise
+    ``TypeError`` instead of compiling another version; a writable or contiguous array converts
+    to a read-only or any-layout parameter, so one compiled version (one cache entry, one
+    first-call cost) serves every caller. Without numba, ``fn`` unchanged.
+    """
+
+    def decorate(fn: F) -> F:
+        if not ENABLED:
+            fn.py_func = fn  # type: ignore[attr-defined]
+            return fn
+        compiled: Any = _numba.njit([signature(_numba.types)], cache=True, nogil=True)(fn)
+        return compiled
+
+    return decorate
+
+
+def entry_point(fn: F) -> F:
+    """The compiled body of a :func:`jit_typed` kernel, called without numba's type dispatch.
+
+    numba's dispatcher works out the types of the arguments on every call (about 60 ns an
+    array); a caller that has already checked them (dtype and number of dimensions exactly
+    those of the signature, arrays not subclasses) can skip that. The wrapper still unboxes
+    each array with its own shape and strides, so any layout is read correctly. Without numba,
+    or should numba's internals differ, ``fn`` itself.
+    """
+    try:
+        return fn.overloads[fn.signatures[0]].entry_point  # type: ignore[attr-defined]
+    except (AttributeError, IndexError, KeyError, TypeError):
+        return fn
