@@ -178,6 +178,11 @@ class OmniRobot:
                 "the brakes could not resist every body motion"
             )
 
+    def __getstate__(self) -> dict[str, Any]:
+        # Private keys hold caches that other modules derive from the robot (e.g. the compiled
+        # brake-allocation kernels, which cannot be pickled): rebuilt on first use instead.
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+
     @property
     def n_wheels(self) -> int:
         """Number of wheels ``k``."""
