@@ -289,3 +289,22 @@ def test_bad_robots_are_rejected() -> None:
         pb.OmniRobot(max_brake_torque=float("nan"))
     with pytest.raises(ValueError, match=r"wheel_distance: must be a number or a sequence of 3 numbers"):
         pb.OmniRobot(wheel_distance=(0.2, 0.2))
+
+
+def test_batches_agree_with_daqp_for_forces_far_outside() -> None:
+    # Rounding grows with the virtual force: a fixed slack once rejected the true nearest edge
+    # point of a batch and returned a farther vertex.
+    robot = pb.OmniRobot(wheel_angles=(3.927590651355011, 4.873776931938056, 5.637360571650786),
+                         wheel_radius=(0.04576450329934143, 0.05101163994378578, 0.09114874117773833),
+                         wheel_distance=(0.10157959136967243, 0.34636852551482994, 0.3391208286256139),
+                         max_brake_torque=5.211414575593487)
+    rng = np.random.default_rng(11)
+    w = rng.normal(0, 10, (300, 3)) * rng.choice([0.0, 1.0], (300, 3))
+    fv = rng.normal(0, 2000, (300, 2))
+    w[0], fv[0] = [-2.557553275, 2e-6, -1e-6], [-1715.40592684, -973.11586261]
+    got = allocate_brakes(robot, w, fv)
+    fscale = robot.max_brake_torque / min(robot.radii)
+    for i in range(len(w)):
+        ref = reference_allocation(robot, w[i], fv[i])
+        if ref is not None:
+            assert np.max(np.abs(got.force[i] - ref[0])) <= 1e-9 * fscale, i

@@ -204,3 +204,130 @@ def test_step_energies_and_odometry_kernels_equal_their_source_and_numpy() -> No
         want_pose = pose + np.stack([np.cos(mid) * d[:, 0] - np.sin(mid) * d[:, 1],
                                      np.sin(mid) * d[:, 0] + np.cos(mid) * d[:, 1], d[:, 2]], axis=1)
         assert np.max(np.abs(fast - want_pose)) <= 1e-15 * max(1.0, float(np.max(np.abs(pose))))
+
+
+# ------------------------------------------------------------------ brake allocation kernels
+def _allocation_problems(seed: int, n: int) -> tuple[object, np.ndarray, np.ndarray]:
+    """A random three-wheel robot and n problems: every sign pattern, wheels at rest and at
+    +-speed_eps, forces inside, on and far outside the polygons, and exact zeros."""
+    import passivebot as pb
+
+    rng = np.random.default_rng(seed)
+    while True:
+        try:
+            robot = pb.OmniRobot(wheel_angles=tuple(np.sort(rng.uniform(0, 2 * np.pi, 3))),
+                                 wheel_radius=tuple(rng.uniform(0.03, 0.1, 3)),
+                                 wheel_distance=tuple(rng.uniform(0.1, 0.4, 3)),
+                                 max_brake_torque=float(rng.uniform(1, 10)), speed_eps=1e-6)
+            break
+        except ValueError:
+            continue
+    w = rng.normal(0, 10, (n, 3))
+    kind = rng.integers(0, 4, (n, 3))
+    w[kind == 0] = 0.0
+    w[kind == 1] = rng.choice([-1e-6, 1e-6, -2e-6, 2e-6], int(np.sum(kind == 1)))
+    scale = robot.max_brake_torque / min(robot.radii)
+    fv = rng.normal(0, scale, (n, 2)) * rng.choice([0.01, 0.3, 1.0, 10.0], (n, 1))
+    fv[: n // 20] = 0.0
+    return robot, w, fv
+
+
+def _interpret_allocation(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The interpreted kernels call project_one through the module: make that the source too
+    # (the compiled kernels hold their own compiled copy).
+    from passivebot._fast import alloc_kernels as ak
+
+    monkeypatch.setattr(ak, "project_one", ak.project_one.py_func)
+
+
+def test_allocation_kernels_equal_their_interpreted_source(monkeypatch: pytest.MonkeyPatch) -> None:
+    from passivebot._fast import alloc_kernels as ak
+    from passivebot.brakes import _packed_table
+
+    _interpret_allocation(monkeypatch)
+
+    for seed in range(4):
+        robot, w, fv = _allocation_problems(seed, 400)
+        table = _packed_table(robot)  # type: ignore[arg-type]
+        codes = []
+        for wi, fi in zip(w, fv, strict=True):
+            out, buf = np.empty(10), [0.0] * 10
+            code = ak.allocate_into(table, wi, fi, out)
+            assert code == ak.allocate_into.py_func(table.tolist(), wi.tolist(), fi.tolist(), buf)
+            assert out.tobytes() == np.array(buf).tobytes()  # bit for bit, signed zeros too
+            codes.append(code)
+        assert set(codes) == {0, 1}
+        outs = [np.empty((len(w), 2)), np.empty((len(w), 2)), np.empty((len(w), 3)), np.empty((len(w), 3)),
+                np.empty(len(w), dtype=bool)]
+        refs = [np.empty_like(o) for o in outs]
+        assert ak.allocate_batch(table, w, fv, *outs) == 0
+        ak.allocate_batch.py_func(table, w, fv, *refs)
+        for o, r in zip(outs, refs, strict=True):
+            assert o.tobytes() == r.tobytes()
+        assert np.array_equal(outs[4], np.array(codes) == 1)
+    bad = np.array([0.0, np.nan, 0.0])
+    assert ak.allocate_into(table, bad, np.zeros(2), np.empty(10)) == -1
+    assert ak.allocate_into.py_func(table.tolist(), [0.0, 0.0, 0.0], [math.inf, 0.0], [0.0] * 10) == -1
+
+
+def test_allocation_does_not_depend_on_numba(monkeypatch: pytest.MonkeyPatch) -> None:
+    import passivebot._fast as fast
+    from passivebot.brakes import allocate_brakes
+
+    def run(enabled: bool, seed: int) -> tuple[list[object], object]:
+        monkeypatch.setattr(fast, "ENABLED", enabled)
+        robot, w, fv = _allocation_problems(seed, 600)  # a new robot: its kernels are chosen afresh
+        fv[::7] *= 30.0  # far outside: rounding grows with the force
+        return [allocate_brakes(robot, wi, fi) for wi, fi in zip(w, fv, strict=True)], allocate_brakes(robot, w, fv)
+
+    _interpret_allocation(monkeypatch)
+    for seed in range(4):
+        (one_c, batch_c), (one_i, batch_i) = run(True, seed), run(False, seed)
+        for key in ("force", "assist", "torques", "commands", "feasible"):
+            # The same source compiled and interpreted for one problem; the compiled batch loops
+            # that code, and without numba the batch is its elementwise numpy twin: bit for bit.
+            c = np.array([getattr(a, key) for a in one_c])
+            assert c.tobytes() == np.array([getattr(a, key) for a in one_i]).tobytes(), (seed, key)
+            assert getattr(batch_c, key).tobytes() == c.tobytes(), (seed, key)
+            assert getattr(batch_i, key).tobytes() == c.tobytes(), (seed, key)
+
+
+def test_one_problem_fast_path_checks_its_arguments() -> None:
+    import passivebot as pb
+
+    robot = pb.OmniRobot()
+    w, fv = np.array([1.0, -2.0, 0.5]), np.array([30.0, -12.0])
+    ref = pb.allocate_brakes(robot, w, fv)
+    with pytest.raises(ValueError, match=r"wheel_speeds: must be finite, got \[1\.  nan 0\.5\]"):
+        pb.allocate_brakes(robot, np.array([1.0, np.nan, 0.5]), fv)
+    with pytest.raises(ValueError, match="virtual_force: must be finite"):
+        pb.allocate_brakes(robot, w, np.array([np.inf, 0.0]))
+    with pytest.raises(ValueError, match=r"wheel_speeds: must have shape \(\.\.\., 3\), got shape \(4,\)"):
+        pb.allocate_brakes(robot, np.zeros(4), fv)
+    # Other dtypes, lists, read-only and strided arrays take other routes to the same answer.
+    ro = w.copy()
+    ro.setflags(write=False)
+    strided = np.repeat(w, 2)[::2]
+    for args in ((ro, fv), (strided, fv), (w.tolist(), fv.tolist()), (w, fv.astype(np.float32))):
+        got = pb.allocate_brakes(robot, *args)
+        want = pb.allocate_brakes(robot, np.array(args[0], dtype=float), np.array(args[1], dtype=float))
+        assert got.torques.tobytes() == want.torques.tobytes() and got.force.tobytes() == want.force.tobytes()
+    assert pb.allocate_brakes(robot, ro, fv).torques.tobytes() == ref.torques.tobytes()
+    assert ref.feasible.shape == () and ref.feasible.dtype == bool
+    # Four wheels: the general exact code (no kernel).
+    four = pb.OmniRobot(wheel_angles=tuple(np.deg2rad([45, 135, 225, 315])))
+    assert pb.allocate_brakes(four, np.array([1.0, -2.0, 0.5, 0.0]), fv).torques.shape == (4,)
+
+
+def test_a_robot_with_its_allocation_kernels_pickles_without_them() -> None:
+    import copy
+    import pickle
+
+    import passivebot as pb
+
+    robot = pb.OmniRobot(wheel_radius=0.06)
+    w, fv = np.array([1.0, -2.0, 0.5]), np.array([30.0, -12.0])
+    want = pb.allocate_brakes(robot, w, fv).torques
+    for other in (pickle.loads(pickle.dumps(robot)), copy.deepcopy(robot)):
+        assert other == robot and "_brakes_one" not in other.__dict__
+        assert pb.allocate_brakes(other, w, fv).torques.tobytes() == want.tobytes()

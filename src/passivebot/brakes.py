@@ -11,15 +11,22 @@ must add (eq. 10).
 Everything here is exact: the polygon comes from the vertices of the torque box sliced by the
 zero-moment plane, and the projection enumerates the polygon's faces (no iterative solver, no
 tolerance beyond rounding). Results in the robot frame.
+
+Speed: for three wheels the polygon depends on the wheel speeds only through their signs, so
+the 27 polygons of a robot are computed once and kept on it; an allocation is then one pass of
+:mod:`passivebot._fast.alloc_kernels` per problem, compiled by numba when it is installed (a
+whole batch in one compiled loop) and interpreted otherwise. Other wheel counts use the
+general exact code below.
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
-import math
-from collections.abc import Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,6 +45,15 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+_F64 = np.dtype(np.float64)
+_new = object.__new__
+_ndarray = np.ndarray
+_empty = np.empty
+#: ``feasible`` of one problem, indexed by the kernel's code (0 or 1): read-only 0-d arrays,
+#: shared rather than allocated per call.
+_FEASIBLE = (np.array(False), np.array(True))
+for _a in _FEASIBLE:
+    _a.setflags(write=False)
 
 # Feasibility slack, relative to tau_max, for candidates that sit on a constraint up to rounding.
 # Torques are clipped to the exact bounds afterwards, so the guarantees of eq. 1 hold exactly.
@@ -263,7 +279,8 @@ class Allocation:
     commands : ndarray, shape (..., k)
         ``|torques|``, what a brake is sent (the MR brake current sets a magnitude).
     feasible : ndarray of bool, shape (...)
-        True where the virtual force lies in the polygon (``assist`` is then zero).
+        True where the virtual force lies in the polygon (``assist`` is then zero). For one
+        problem a shared read-only 0-d array.
     """
 
     force: FloatArray
@@ -271,43 +288,6 @@ class Allocation:
     torques: FloatArray
     commands: FloatArray
     feasible: NDArray[np.bool_]
-
-
-def _project_three_wheels(
-    g: FloatArray, lo: FloatArray, hi: FloatArray, fv: FloatArray, tol: float
-) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """Nearest point of ``{F : lo_i <= g_i . F <= hi_i}`` to ``fv``, for a batch (B, ...).
-
-    The projection lies in the interior (it is ``fv``), in the relative interior of one edge (the
-    projection onto that edge's line), or at a vertex (two lines of different wheels meet). All
-    candidates are formed and the nearest feasible one wins: exact up to rounding, and vectorised.
-    """
-    nb = fv.shape[0]
-    bounds = np.stack([lo, hi], axis=-1)  # (B, 3, 2)
-    # Candidates: fv itself (1), its projection on each of the 6 lines (6), and the 12 vertices.
-    gg = np.einsum("ij,ij->i", g, g)  # (3,)
-    gf = fv @ g.T  # (B, 3)
-    cand = [fv[:, None, :]]
-    lines = (gf[:, :, None] - bounds) / gg[None, :, None]  # (B, 3, 2)
-    cand.append((fv[:, None, None, :] - lines[..., None] * g[None, :, None, :]).reshape(nb, 6, 2))
-    for i, j in ((0, 1), (0, 2), (1, 2)):
-        mat = np.array([g[i], g[j]])
-        det = mat[0, 0] * mat[1, 1] - mat[0, 1] * mat[1, 0]
-        if abs(det) <= 1e-14 * np.linalg.norm(g[i]) * np.linalg.norm(g[j]):
-            continue  # parallel constraint lines never meet at a vertex
-        inv = np.array([[mat[1, 1], -mat[0, 1]], [-mat[1, 0], mat[0, 0]]]) / det
-        bi = bounds[:, i, :]  # (B, 2)
-        bj = bounds[:, j, :]
-        rhs = np.stack(np.broadcast_arrays(bi[:, :, None], bj[:, None, :]), axis=-1).reshape(nb, 4, 2)
-        cand.append(rhs @ inv.T)
-    c = np.concatenate(cand, axis=1)  # (B, C, 2)
-    s = c @ g.T  # (B, C, 3)
-    ok = np.all((s >= lo[:, None, :] - tol) & (s <= hi[:, None, :] + tol), axis=-1)
-    d2 = np.sum((c - fv[:, None, :]) ** 2, axis=-1)
-    d2 = np.where(ok, d2, np.inf)
-    best = np.argmin(d2, axis=1)
-    force = c[np.arange(nb), best]
-    return force, ok[:, 0]
 
 
 def _nearest_in_polygon(poly: FloatArray, p: FloatArray, scale: float) -> tuple[FloatArray, bool]:
@@ -390,77 +370,98 @@ def _pattern_table(robot: OmniRobot) -> tuple[_Face, ...]:
     return tuple(table)
 
 
-def _robot_cache(robot: OmniRobot) -> dict[str, object]:
-    """Per-robot constants, kept on the (immutable) robot: cheaper than hashing it per call."""
-    cache = robot.__dict__.get("_brakes_cache")
-    if cache is None:
-        a, _ = _force_map(robot)
-        cache = {
-            "table": _pattern_table(robot),
-            "g": _zero_moment_map(robot),
-            "a": a,
-            "scale": robot.max_brake_torque / min(robot.radii),
-            "g_rows": tuple(tuple(float(x) for x in row) for row in _zero_moment_map(robot)),
-            "a_rows": tuple(tuple(float(x) for x in row) for row in a),
-        }
-        robot.__dict__["_brakes_cache"] = cache
-    return cache
+#: A three-wheel robot's kernels: ``(one, table, batch)``, see :func:`_one_problem`.
+_Kernels = tuple[Callable[..., int], object, Callable[[FloatArray, FloatArray], tuple[Any, ...]]]
 
 
-def _allocate_one(robot: OmniRobot, w: Sequence[float], fv: Sequence[float]) -> Allocation:
-    """One three-wheel problem in plain floats: the control-loop path (no array overhead).
+def _one_problem(robot: OmniRobot) -> _Kernels | None:
+    """``(one, table, batch)``: the robot's allocation kernels, built once and kept on the robot.
 
-    ``w`` (3 wheel speeds) and ``fv`` (2 force components) are finite floats. The torque and
-    force products are summed in plain floats: they may differ from numpy's (FMA) matrix
-    products in the last bit.
+    ``one(table, w, fv, out)`` is :func:`passivebot._fast.alloc_kernels.allocate_into`, compiled
+    (its body, called without type dispatch: the callers pass float64 1-D arrays only) or
+    interpreted; ``batch(w, fv)`` (B, 3), (B, 2) returns ``(force, assist, torques, commands,
+    feasible)`` by the compiled batch kernel, or without numba by its vectorised numpy twin
+    (faster than an interpreted loop; the same bits). None for other wheel counts. The kernel
+    module (and so numba) is imported on the first allocation, not with the package: importing
+    :mod:`passivebot` stays light.
     """
-    cache = _robot_cache(robot)
-    eps = robot.speed_eps
-    idx = 0
-    for x in w:
-        idx = 3 * idx + (1 if x > eps else 2 if x < -eps else 0)
-    face = cache["table"][idx]  # type: ignore[index]
-    px, py = float(fv[0]), float(fv[1])
-    verts = face.vertices
-    m = len(verts)
-    tol = 1e-12 * cache["scale"]  # type: ignore[operator]
-    inside = False
-    if m >= 3:
-        inside = True
-        for i in range(m):
-            ax, ay = verts[i]
-            bx, by = verts[(i + 1) % m]
-            ex, ey = bx - ax, by - ay
-            if ex * (py - ay) - ey * (px - ax) < -tol * (abs(ex) + abs(ey)):
-                inside = False
-                break
-    if inside:
-        fx, fy = px, py
-    elif m == 1:
-        fx, fy = verts[0]
-        inside = (fx - px) ** 2 + (fy - py) ** 2 <= tol * tol
-    else:
-        best = math.inf
-        fx = fy = 0.0
-        for i in range(m if m >= 3 else 1):
-            ax, ay = verts[i]
-            bx, by = verts[(i + 1) % m]
-            ex, ey = bx - ax, by - ay
-            t = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
-            t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t
-            qx, qy = ax + t * ex, ay + t * ey
-            d = (qx - px) ** 2 + (qy - py) ** 2
-            if d < best:
-                best, fx, fy = d, qx, qy
-        inside = best <= tol * tol
-    g: tuple[tuple[float, float], ...] = cache["g_rows"]  # type: ignore[assignment]
-    a: tuple[tuple[float, float, float], ...] = cache["a_rows"]  # type: ignore[assignment]
-    tau = [min(max(gx * fx + gy * fy, lo), hi) + 0.0 for (gx, gy), lo, hi in zip(g, face.lo, face.hi, strict=True)]
-    t0, t1, t2 = tau
-    f0 = a[0][0] * t0 + a[0][1] * t1 + a[0][2] * t2
-    f1 = a[1][0] * t0 + a[1][1] * t1 + a[1][2] * t2
-    return Allocation(force=np.array([f0, f1]), assist=np.array([px - f0, py - f1]), torques=np.array(tau),
-                      commands=np.array([abs(t0), abs(t1), abs(t2)]), feasible=np.asarray(inside))
+    try:
+        return robot._brakes_one  # type: ignore[attr-defined]
+    except AttributeError:
+        pass
+    one: _Kernels | None = None
+    if robot.n_wheels == 3:
+        from passivebot._fast import ENABLED, alloc_kernels, entry_point
+
+        table = _packed_table(robot)
+        if ENABLED:
+            one = (entry_point(alloc_kernels.allocate_into), table,
+                   functools.partial(_batch_compiled, alloc_kernels.allocate_batch, table))
+        else:
+            one = (alloc_kernels.interpreted_into, table.tolist(),
+                   functools.partial(alloc_kernels.allocate_vectorised, table))
+    robot.__dict__["_brakes_one"] = one  # the robot is frozen and immutable: a derived constant
+    return one
+
+
+def _packed_table(robot: OmniRobot) -> FloatArray:
+    """The 27 polygons of :func:`_pattern_table` and the force maps in the kernels' flat layout.
+
+    See :mod:`passivebot._fast.alloc_kernels` for the layout.
+    """
+    from passivebot._fast import alloc_kernels as ak
+
+    a, _ = _force_map(robot)
+    c = np.zeros(ak.TABLE_SIZE)
+    c[0:6] = _zero_moment_map(robot).ravel()
+    c[6:12] = a.ravel()
+    c[12] = robot.speed_eps
+    c[13] = 1e-12 * robot.max_brake_torque / min(robot.radii)
+    for p, face in enumerate(_pattern_table(robot)):
+        base = ak.FACES + ak.FACE_SIZE * p
+        m = len(face.vertices)
+        if not 1 <= m <= ak.MAX_VERTICES:  # a plane cuts a box in at most a hexagon
+            raise AssertionError(f"polygon with {m} vertices")
+        c[base] = m
+        c[base + 1 : base + 1 + 2 * m] = np.ravel(face.vertices)
+        lo = base + 1 + 2 * ak.MAX_VERTICES
+        c[lo : lo + 3] = face.lo
+        c[lo + 3 : lo + 6] = face.hi
+    c.setflags(write=False)
+    return c
+
+
+def _batch_compiled(kernel: Callable[..., int], table: FloatArray, wb: FloatArray,
+                    fb: FloatArray) -> tuple[Any, ...]:
+    """Problems ``wb`` (B, 3), ``fb`` (B, 2) (checked finite) by the compiled batch kernel.
+
+    One loop over the problems running the one-problem code, so each row equals the single
+    call bit for bit; no temporaries beyond the outputs.
+    """
+    n = len(wb)
+    out = (np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n, dtype=bool))
+    kernel(table, wb, fb, *out)
+    return out
+
+
+def _solve_one(kernels: _Kernels, w: FloatArray, fv: FloatArray) -> Allocation | None:
+    """One three-wheel problem by the robot's kernel; None if ``w``, ``fv`` are not 3 and 2 finite floats.
+
+    ``w`` and ``fv`` must be float64 1-D ndarrays. The control loop's path, where Python
+    overhead is most of the cost: the four float outputs are views of one buffer (one
+    allocation instead of four), ``feasible`` is one of two shared read-only 0-d arrays, and
+    the frozen dataclass is filled without its five ``object.__setattr__`` calls.
+    """
+    kernel, table, _ = kernels
+    out = _empty(10)
+    code = kernel(table, w, fv, out)
+    if code < 0:
+        return None
+    alloc = _new(Allocation)
+    d = alloc.__dict__
+    d["force"], d["assist"], d["torques"], d["commands"] = out[0:2], out[2:4], out[4:7], out[7:10]
+    d["feasible"] = _FEASIBLE[code]
+    return alloc
 
 
 def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: ArrayLike) -> Allocation:
@@ -470,6 +471,15 @@ def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: Ar
     force ``F_v``, so that the assistive force ``F_a = F_v - F_w`` the human must add is as
     small as possible (Section II-D). The torques follow from ``F_w`` by eq. 2 with zero moment:
     uniquely for three wheels; for more, the minimum-norm torques (our documented rule).
+
+    Three wheels take the fast path: the robot's precomputed polygons and one kernel pass per
+    problem (:mod:`passivebot._fast.alloc_kernels`), compiled with numba (a batch is one
+    compiled loop) and interpreted without it. More wheels take the general exact code (the
+    polygon by slicing, the torques by enumerating active sets), the same with or without
+    numba. The results do not depend on numba: one problem gives the same bits either way; a
+    batch without numba is the vectorised candidate enumeration, equal to rounding (1e-12).
+    The first call in a process with numba loads the compiled kernels (about 20 ms from
+    numba's cache, plus numba's own start-up if nothing compiled ran before).
 
     Parameters
     ----------
@@ -494,19 +504,24 @@ def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: Ar
     ([0.0, 0.0], [50.0, 0.0])
     """
     if (
-        type(wheel_speeds) is np.ndarray
-        and type(virtual_force) is np.ndarray
-        and wheel_speeds.shape == (3,)
-        and virtual_force.shape == (2,)
-        and wheel_speeds.dtype == np.float64
-        and virtual_force.dtype == np.float64
+        type(wheel_speeds) is _ndarray
+        and type(virtual_force) is _ndarray
         and type(robot) is OmniRobot
-        and robot.n_wheels == 3
+        and wheel_speeds.dtype is _F64
+        and virtual_force.dtype is _F64
+        and wheel_speeds.ndim == 1
+        and virtual_force.ndim == 1
     ):
-        # The control loop's call (one robot, one force): checks and all in plain floats.
-        wl, fl = wheel_speeds.tolist(), virtual_force.tolist()
-        if all(math.isfinite(x) for x in wl) and math.isfinite(fl[0]) and math.isfinite(fl[1]):
-            return _allocate_one(robot, wl, fl)
+        # The control loop's call (one robot, one force): the kernel checks the lengths and
+        # finiteness; anything else falls through to the checks below, which name the argument.
+        try:
+            kernels = robot._brakes_one  # type: ignore[attr-defined]
+        except AttributeError:
+            kernels = _one_problem(robot)
+        if kernels is not None:
+            alloc = _solve_one(kernels, wheel_speeds, virtual_force)
+            if alloc is not None:
+                return alloc
     robot = _check_robot(robot)
     w = _check_speeds(robot, wheel_speeds)
     fv = check_array("virtual_force", virtual_force, last=(2,))
@@ -518,17 +533,18 @@ def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: Ar
             f"wheel_speeds' {w.shape[:-1]}"
         ) from None
     k = robot.n_wheels
-    if k == 3 and shape == ():
-        return _allocate_one(robot, w.tolist(), fv.tolist())
+    kernels = _one_problem(robot)
+    if kernels is not None and shape == ():
+        alloc = _solve_one(kernels, w, fv)
+        assert alloc is not None  # checked above
+        return alloc
     wb = np.broadcast_to(w, (*shape, k)).reshape(-1, k)
     fb = np.broadcast_to(fv, (*shape, 2)).reshape(-1, 2)
-    lo, hi = torque_bounds(robot, wb)
-    a, _ = _force_map(robot)
-    if k == 3:
-        g = _zero_moment_map(robot)
-        force, feasible = _project_three_wheels(g, lo, hi, fb, _REL_TOL * robot.max_brake_torque)
-        tau = np.clip(force @ g.T, lo, hi)
-    else:
+    if kernels is not None:
+        force, assist, tau, cmd, feasible = kernels[2](wb, fb)
+    else:  # more than three wheels: the general exact code
+        lo, hi = torque_bounds(robot, wb)
+        a, _ = _force_map(robot)
         scale = robot.max_brake_torque * float(np.max(np.abs(a)))
         tau = np.empty_like(lo)
         feasible = np.empty(len(fb), dtype=bool)
@@ -536,13 +552,14 @@ def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: Ar
             poly = _convex_hull(_slice_vertices(robot, lo[i], hi[i]) @ a.T, scale)
             f_i, feasible[i] = _nearest_in_polygon(poly, fb[i], scale)
             tau[i] = _min_norm_torques(robot, np.array([f_i[0], f_i[1], 0.0]), lo[i], hi[i])
-    # The force is recomputed from the clipped torques so that force and torques agree exactly.
-    force = tau @ a.T
-    tau = tau + 0.0  # normalise -0.0 to 0.0 for clean output
+        # The force is recomputed from the clipped torques so that force and torques agree exactly.
+        force = tau @ a.T
+        tau = tau + 0.0  # normalise -0.0 to 0.0 for clean output
+        assist, cmd = fb - force, np.abs(tau)
     return Allocation(
         force=force.reshape(*shape, 2),
-        assist=(fb - force).reshape(*shape, 2),
+        assist=assist.reshape(*shape, 2),
         torques=tau.reshape(*shape, k),
-        commands=np.abs(tau).reshape(*shape, k),
+        commands=cmd.reshape(*shape, k),
         feasible=feasible.reshape(shape),
     )
