@@ -28,6 +28,9 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
+from passivebot.brakes import allocate_brakes
 from passivebot.control import ControlOutput, RobotController, make_controller
 from passivebot.runtime.config import RunConfig
 from passivebot.runtime.faults import FaultEvent, parse_faults
@@ -70,6 +73,10 @@ class RobotNode:
         plan = build_plan(scenario, config.controller, path=build_path(scenario))
         self.controller: RobotController = make_controller(config.controller, plan, index)
         self.controller.reset()
+        # Load the compiled brake allocation now, before the node says it is alive: numba's
+        # start-up (about a second in a cold process) must not delay the first command.
+        robot = plan.robots[index]
+        allocate_brakes(robot, np.zeros(robot.n_wheels), np.zeros(2))
         self._nan_events: list[FaultEvent] = list(parse_faults(config.faults).events_for(index, "nan"))
         self.counters = {
             "obs_received": 0,
