@@ -506,7 +506,6 @@ def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: Ar
     if (
         type(wheel_speeds) is _ndarray
         and type(virtual_force) is _ndarray
-        and type(robot) is OmniRobot
         and wheel_speeds.dtype is _F64
         and virtual_force.dtype is _F64
         and wheel_speeds.ndim == 1
@@ -516,8 +515,8 @@ def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: Ar
         # finiteness; anything else falls through to the checks below, which name the argument.
         try:
             kernels = robot._brakes_one  # type: ignore[attr-defined]
-        except AttributeError:
-            kernels = _one_problem(robot)
+        except AttributeError:  # not built yet, or not a robot (refused below)
+            kernels = _one_problem(robot) if isinstance(robot, OmniRobot) else None
         if kernels is not None:
             alloc = _solve_one(kernels, wheel_speeds, virtual_force)
             if alloc is not None:
