@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
@@ -49,6 +50,9 @@ _F64 = np.dtype(np.float64)
 _new = object.__new__
 _ndarray = np.ndarray
 _empty = np.empty
+#: ``force, assist, torques, commands`` of one problem: four views of its output buffer, made
+#: in one C call.
+_VIEWS = operator.itemgetter(slice(0, 2), slice(2, 4), slice(4, 7), slice(7, 10))
 #: ``feasible`` of one problem, indexed by the kernel's code (0 or 1): read-only 0-d arrays,
 #: shared rather than allocated per call.
 _FEASIBLE = (np.array(False), np.array(True))
@@ -449,8 +453,8 @@ def _solve_one(kernels: _Kernels, w: FloatArray, fv: FloatArray) -> Allocation |
 
     ``w`` and ``fv`` must be float64 1-D ndarrays. The control loop's path, where Python
     overhead is most of the cost: the four float outputs are views of one buffer (one
-    allocation instead of four), ``feasible`` is one of two shared read-only 0-d arrays, and
-    the frozen dataclass is filled without its five ``object.__setattr__`` calls.
+    allocation instead of four, :data:`_VIEWS`), ``feasible`` is one of two shared read-only
+    0-d arrays, and the frozen dataclass is filled without its five ``object.__setattr__``.
     """
     kernel, table, _ = kernels
     out = _empty(10)
@@ -459,7 +463,7 @@ def _solve_one(kernels: _Kernels, w: FloatArray, fv: FloatArray) -> Allocation |
         return None
     alloc = _new(Allocation)
     d = alloc.__dict__
-    d["force"], d["assist"], d["torques"], d["commands"] = out[0:2], out[2:4], out[4:7], out[7:10]
+    d["force"], d["assist"], d["torques"], d["commands"] = _VIEWS(out)
     d["feasible"] = _FEASIBLE[code]
     return alloc
 
