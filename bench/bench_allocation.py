@@ -2,7 +2,9 @@
 
 Prints times and ratios measured in the same run (the machines are noisy) and the agreement.
 daqp gets its best case: the native API with buffers built once and only the cost vector and
-bounds rewritten per problem.
+bounds rewritten per problem. Both sides get one untimed call first: with numba installed the
+first allocation of a process loads the compiled kernels (``allocate_first_call_ms``, reported
+apart), a one-off cost that is not per problem.
 """
 
 from __future__ import annotations
@@ -61,6 +63,11 @@ def run(n_single: int = 1000, n_batch: int = 100_000, *, tiny: bool = False) -> 
     robot, w, fv = problems(n_single)
     lo, hi = torque_bounds(robot, w)
     ref = DaqpAllocator(robot)
+    ref(lo[0], hi[0], fv[0])
+    t0 = time.perf_counter()
+    pb.allocate_brakes(robot, w[0], fv[0])
+    pb.allocate_brakes(robot, w[:2], fv[:2])
+    t_first = time.perf_counter() - t0
     taus_ref = np.empty((n_single, 3))
     t0 = time.perf_counter()
     for i in range(n_single):
@@ -86,6 +93,7 @@ def run(n_single: int = 1000, n_batch: int = 100_000, *, tiny: bool = False) -> 
         "allocation_speedup_vs_daqp": t_daqp / t_single,
         "allocation_batch_speedup_vs_daqp": t_daqp / t_batch,
         "allocation_max_error": float(f_err),
+        "allocate_first_call_ms": t_first * 1e3,
     }
 
 
