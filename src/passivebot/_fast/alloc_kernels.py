@@ -8,10 +8,11 @@ against the polygon's edges, else take the nearest point of its boundary, and ma
 torques with zero moment (eq. 2 inverted). Exact up to rounding: no iteration, no tolerance but
 the table's feasibility slack.
 
-The same source serves three ways: compiled by numba (:func:`passivebot._fast.jit`) for one
-problem or a batch, and interpreted on plain lists of floats (the fallback without numba, where
-list indexing is much cheaper than numpy's); the compiled kernels and the interpreted source
-agree bit for bit (no fastmath: the same operations in the same order).
+The same source serves three ways: compiled by numba (:func:`passivebot._fast.jit_typed`) for
+one problem or a batch, and interpreted on plain lists of floats for one problem without numba
+(list indexing is much cheaper than numpy's); a batch without numba runs
+:func:`allocate_vectorised`, the same arithmetic elementwise in numpy. All agree bit for bit
+(no fastmath, the same operations in the same order; ``tests/test_fast.py``).
 
 Table layout (float64, length ``TABLE_SIZE``): ``[0:6]`` the zero-moment map ``G`` (3, 2) row by
 row, ``[6:12]`` the force rows ``A`` (2, 3) of ``J_w^T``, ``[12]`` ``speed_eps``, ``[13]`` the
