@@ -36,9 +36,24 @@ capacity) was measured worse than the paper one behind the other, and is not shi
    3.82 cm); stuck at 2 N m: 1.11° both; robot 0 wheel 1 stuck at 0: 1.34° -> 1.31°. So no
    useful gain: the part of the failed robot's force that is lost depends on its yaw, which
    the others cannot observe (its free joint turns by up to 160° on this path), and sharing
-   its whole moment helps only as often as it over-corrects. A first version that predicted
-   the failed wheel's loss assuming the robot aligned with the object measured worse
-   (3.16° for wheel 0) and was replaced.
+   its whole moment helps only as often as it over-corrects. Alternatives measured and not
+   shipped (same settings; rms heading error, undiagnosed -> diagnosed):
+
+   - the failed robot realising its force on the polygon its remaining brakes really give
+     (eq. 3's box with the failed wheel's bounds fixed): 1.15° -> 2.27°, the robot can then
+     push only along one line;
+   - the others taking over the failed robot's whole wrench (force and moment, minimum-norm):
+     paper, wheel 0 at 0: 1.15° -> 112° (the object is lost); three robots in a row, front
+     robot with all brakes released: 5.99° -> 7.23°; rear robot: 2.12° -> 1.52°;
+   - its force only: 5.99° -> 5.75° and 2.12° -> 2.46°; its moment only (left out of
+     ``N_un``): 5.99° -> 15.8° (not finished), paper wheel 0: 1.15° -> 3.80°.
+
+   No rule gains in every case: with two robots the one left cannot brake for both (a whole
+   robot's failure is lost with every controller: 94° undiagnosed, 59-90° with each rule), and
+   with three the two healthy robots' own PD terms already steer the object's pose, so the
+   take-over double counts as often as it helps. A first version that predicted the failed
+   wheel's loss assuming the robot aligned with the object measured worse (3.16° for wheel 0)
+   and was replaced.
 """
 
 from __future__ import annotations
