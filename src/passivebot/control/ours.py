@@ -21,10 +21,11 @@ Two changes to Section IV, each measured (see the report and ``tests/test_contro
    it when its polygon allows. This uses the robot's remaining brake capacity, the paper's own
    future work, without knowing the other robots' yaw (which no robot can observe).
 
-Measured on the paper path (1 kHz plant and control, a human pushing along the object's axis
-for 0.3 m/s): side by side the rms heading error falls from 0.56° (paper) to 0.47° with 5 %
-less human work; one behind the other from 2.07° to 1.20° (max 5.8° to 3.8°) for 2.6 % more
-human work (turning that arrangement takes lateral brake force, which costs braking).
+Measured on the paper scenario (1 ms plant, 5 ms control, a human pushing along the object's
+axis for 0.3 m/s): side by side the rms heading error falls from 1.00° (paper) to 0.93° with 6 %
+less human work; one behind the other from 1.63° to 1.11° for 2.4 % more human work (turning
+that arrangement takes lateral force from rolling wheels, which costs braking; the README's
+table of variants, ``tools/controller_variants.py``, shows the same in five perturbed runs).
 A first design (the part of each force a brake can give under a half-plane model, shares by
 capacity) was measured worse than the paper one behind the other, and is not shipped.
 
