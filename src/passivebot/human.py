@@ -22,7 +22,7 @@ import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from os import PathLike
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -355,7 +355,9 @@ class Pusher(HumanModel):
 
     def _frame(self, pose: FloatArray) -> tuple[FloatArray, tuple[FloatArray, float] | None]:
         """Push direction ``e`` (2,) and, with a path, the tangent (2,) and lateral error (m) there."""
-        if self.path is None:
+        if self.path is None or (self.direction != "path" and not self._steers):
+            # Pushing along the heading needs no path point (the nearest-point search was a
+            # quarter of a closed-loop step), unless a steering subclass pulls toward it.
             a = pose[2] + self.heading_offset
             return np.array([math.cos(a), math.sin(a)]), None
         self._s_hint, t, lateral_error = _foot(self.path, pose[:2], self._s_hint)
@@ -364,6 +366,9 @@ class Pusher(HumanModel):
             return np.array([c * t[0] - s * t[1], s * t[0] + c * t[1]]), (t, lateral_error)
         a = pose[2] + self.heading_offset
         return np.array([math.cos(a), math.sin(a)]), (t, lateral_error)
+
+    #: Whether :meth:`_lateral` uses the path point (the plain pusher's does not).
+    _steers: ClassVar[bool] = False
 
     def _lateral(self, pose: FloatArray, e: FloatArray, foot: tuple[FloatArray, float] | None) -> FloatArray:
         """Lateral (steering) force (2,), N; none for a plain pusher."""
@@ -463,6 +468,8 @@ class SteeringHuman(Pusher):
     def reset(self, rng: np.random.Generator) -> None:
         super().reset(rng)
         self._s_hint_ahead = None
+
+    _steers: ClassVar[bool] = True
 
     def _lateral(self, pose: FloatArray, e: FloatArray, foot: tuple[FloatArray, float] | None) -> FloatArray:
         assert foot is not None and self.path is not None  # a path is always set here
