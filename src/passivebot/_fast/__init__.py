@@ -13,6 +13,8 @@ fallback is the interpreted kernel itself.
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import os
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -24,16 +26,14 @@ F = TypeVar("F", bound=Callable[..., Any])
 #: Set this environment variable (to anything but "" or "0") to ignore numba.
 DISABLE_ENV = "PASSIVEBOT_NO_NUMBA"
 
-try:
-    import numba as _numba
-
-    HAVE_NUMBA = True
-except ImportError:  # the `fast` extra is not installed
-    _numba = None  # type: ignore[assignment]
-    HAVE_NUMBA = False
+#: True if numba is installed (whether or not it is used).
+HAVE_NUMBA: bool = importlib.util.find_spec("numba") is not None
 
 #: True if the compiled kernels are used.
 ENABLED: bool = HAVE_NUMBA and os.environ.get(DISABLE_ENV, "") in ("", "0")
+
+# Imported only when used: numba and llvmlite hold about 60 MB once loaded.
+_numba: Any = importlib.import_module("numba") if ENABLED else None
 
 
 def jit(fn: F) -> F:
