@@ -6,6 +6,11 @@ and nothing else. From it the controller estimates the object and every robot
 (:mod:`passivebot.control.estimation`), evaluates its virtual force, and allocates its brakes
 in its own robot frame (eq. 10, :func:`passivebot.brakes.allocate_brakes`).
 
+Fast path: with numba (the ``fast`` extra), the ``distributed`` and ``capacity`` controllers on
+a path of lines and arcs run each step as one compiled call
+(:mod:`passivebot.control.fast_step`), with the same results (``tests/test_fast_control.py``);
+this Python code is the reference and runs whenever the fast path does not cover a case.
+
 Safe output: when the observation is invalid (``valid=False``) or holds a non-finite number,
 or the computed force is not finite, the robot releases its brakes (all commands 0) and
 forgets its joint-rate history. A released passive robot is a free caster: it cannot move by
@@ -16,7 +21,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,6 +43,9 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+#: ``RobotController._fast`` before the first step: the fast path is chosen then (numba loads late).
+_UNBUILT: Any = object()
 
 
 def _readonly(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -101,15 +109,50 @@ class RobotController(ABC):
         self.robot = plan.robots[self.index]
         self._estimator = ObjectEstimator(plan, self.index)
         self._s_hint: float | None = None
-        self.last_estimate: ObjectEstimate | None = None
-        self.last_reference: Reference | None = None
+        self._fast: Any = _UNBUILT
+        # The fast step leaves its estimate and reference in its buffer (self._pending) and
+        # they are built only when read: most steps never read them.
+        self._pending: Any = None
+        self._last_estimate: ObjectEstimate | None = None
+        self._last_reference: Reference | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The compiled fast step cannot be pickled: it is chosen again at the next step.
+        self._materialise()
+        return {**self.__dict__, "_fast": _UNBUILT}
+
+    def _materialise(self) -> None:
+        if self._pending is not None:
+            self._last_estimate, self._last_reference = self._pending.estimate_and_reference()
+            self._pending = None
+
+    @property
+    def last_estimate(self) -> ObjectEstimate | None:
+        """The estimate of the last step (None after a reset or a safe output)."""
+        self._materialise()
+        return self._last_estimate
+
+    @last_estimate.setter
+    def last_estimate(self, value: ObjectEstimate | None) -> None:
+        self._materialise()
+        self._last_estimate = value
+
+    @property
+    def last_reference(self) -> Reference | None:
+        """The reference of the last step (None after a reset or a safe output)."""
+        self._materialise()
+        return self._last_reference
+
+    @last_reference.setter
+    def last_reference(self, value: Reference | None) -> None:
+        self._materialise()
+        self._last_reference = value
 
     def reset(self) -> None:
         """Forget all history (start of a run)."""
         self._estimator.reset()
         self._s_hint = None
-        self.last_estimate = None
-        self.last_reference = None
+        self._pending = self._last_estimate = self._last_reference = None
 
     def safe_output(self) -> ControlOutput:
         """Brakes released, no force: what the robot does when it cannot trust its sensors."""
@@ -162,6 +205,15 @@ class RobotController(ABC):
             raise TypeError(f"obs: must be a RobotObservation, got {type(obs).__name__}")
         if obs.index != self.index:
             raise ValueError(f"obs.index: this controller runs on robot {self.index}, got {obs.index!r}")
+        fast = self._fast
+        if fast is _UNBUILT:
+            from passivebot.control.fast_step import build
+
+            fast = self._fast = build(self)
+        if fast is not None:
+            out = fast(self, obs)
+            if out is not None:
+                return out
         if not self._usable(obs):
             self.reset()
             return self.safe_output()
