@@ -15,11 +15,13 @@ PERIOD = 1e-3
 CONTROLLERS = ("distributed", "capacity")
 
 
-def _record(n: int, control_steps: int, name: str) -> tuple[object, list[tuple[object, ...]]]:
+def _record(n: int, control_steps: int, name: str, **overrides: object) -> tuple[object, list[tuple[object, ...]]]:
+    """The plan and ``control_steps`` control steps' observations of a closed-loop run of ``name``
+    (``overrides`` of the scenario as :meth:`Scenario.with_overrides`; tests/test_fast_control.py)."""
     from passivebot.control import make_controller
     from passivebot.sim import Simulation
 
-    sim = Simulation(scenario_with_robots(n, duration=60.0), name)
+    sim = Simulation(scenario_with_robots(n, duration=60.0, **overrides), name)
     ctrls = [make_controller(name, sim.plan, j) for j in range(sim.n_robots)]
     for c in ctrls:
         c.reset()

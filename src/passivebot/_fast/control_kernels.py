@@ -243,7 +243,7 @@ def _nearest_near(P: Any, grid: Any, px: float, py: float, hint: float, w: float
 def _round12(x: float) -> float:
     """``np.round(x, 12)`` (Python's ``round(x * 1e12) / 1e12``, both half to even)."""
     y = x * 1e12
-    r = math.floor(y)
+    r = float(math.floor(y))
     diff = y - r
     if diff > 0.5 or (diff == 0.5 and r % 2.0 == 1.0):
         r += 1.0

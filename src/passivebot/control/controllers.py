@@ -44,8 +44,9 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
-#: ``RobotController._fast`` before the first step: the fast path is chosen then (numba loads late).
-_UNBUILT: Any = object()
+#: ``RobotController._fast`` before the first step: the fast path is chosen then (numba loads
+#: late). False, not a fresh object, so that it survives pickling.
+_UNBUILT: Any = False
 
 
 def _readonly(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -206,7 +207,7 @@ class RobotController(ABC):
         if obs.index != self.index:
             raise ValueError(f"obs.index: this controller runs on robot {self.index}, got {obs.index!r}")
         fast = self._fast
-        if fast is _UNBUILT:
+        if fast is False:  # _UNBUILT
             from passivebot.control.fast_step import build
 
             fast = self._fast = build(self)

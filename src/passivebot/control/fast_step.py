@@ -18,7 +18,7 @@ force).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -117,7 +117,8 @@ def build(ctrl: RobotController) -> FastStep | None:
     kernels = _one_problem(robot)
     if offset is None or packed is None or kernels is None or plan.n_robots > 128 or not math.isfinite(priority):
         return None
-    return FastStep(ctrl, mode, priority, offset, packed, kernels[1])
+    # With numba the robot's kernels hold its table as an array (brakes._one_problem).
+    return FastStep(ctrl, mode, priority, offset, packed, cast(FloatArray, kernels[1]))
 
 
 class FastStep:
