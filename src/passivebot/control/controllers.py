@@ -99,6 +99,9 @@ class RobotController(ABC):
     """
 
     name: ClassVar[str] = ""
+    #: Whether :mod:`passivebot.control.fast_step` may cover this algorithm (it still checks
+    #: that a subclass changes nothing); the others never load the compiled kernel.
+    _fast_capable: ClassVar[bool] = False
 
     def __init__(self, plan: Plan, index: int) -> None:
         if not isinstance(plan, Plan):
@@ -208,9 +211,11 @@ class RobotController(ABC):
             raise ValueError(f"obs.index: this controller runs on robot {self.index}, got {obs.index!r}")
         fast = self._fast
         if fast is False:  # _UNBUILT
-            from passivebot.control.fast_step import build
+            fast = self._fast = None
+            if self._fast_capable:
+                from passivebot.control.fast_step import build
 
-            fast = self._fast = build(self)
+                fast = self._fast = build(self)
         if fast is not None:
             out = fast(self, obs)
             if out is not None:
@@ -306,6 +311,7 @@ class DistributedController(RobotController):
     """
 
     name = "distributed"
+    _fast_capable = True
 
     def virtual_force_world(self, est: ObjectEstimate, ref: Reference, obs: RobotObservation) -> FloatArray:
         """Eq. 30 for this robot."""

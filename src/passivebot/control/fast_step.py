@@ -199,7 +199,7 @@ class FastStep:
         est._last = (float(t), float(joint))
         ctrl._s_hint = float(self.scratch[ck.E_S])
         ctrl._pending = self
-        res.flags.writeable = False
+        res.setflags(write=False)
         out = _new(ControlOutput)  # filled without the frozen dataclass's five object.__setattr__
         d = out.__dict__
         d["commands"], d["virtual_force"], d["brake_force"], d["assist"] = res[0:3], res[3:5], res[5:7], res[7:9]

@@ -349,6 +349,7 @@ class CapacityController(RobotController):
     :func:`moment_weighted_projection` with :attr:`moment_priority` (module docstring)."""
 
     name = "capacity"
+    _fast_capable = True
     #: Weight of the moment in the realisation (0: eq. 10's nearest point, inf: exact moment).
     #: 10 measured best overall on the paper path (inf: smaller heading error, larger lateral
     #: error and more human work; see the report).
