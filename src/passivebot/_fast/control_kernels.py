@@ -182,61 +182,72 @@ def _path_nearest_on(P: Any, px: float, py: float, lo: float, hi: float) -> tupl
 
 
 @jit
+def _cell(P: Any, px: float, py: float, c_lo: float, c_hi: float) -> tuple[float, float]:
+    """One cell of :func:`_nearest_near`: its nearest arc length (unwrapped) and squared distance."""
+    L = P[P_LENGTH]
+    lap = math.floor(0.5 * (c_lo + c_hi) / L) * L if P[P_CLOSED] != 0.0 else 0.0
+    s, d = _path_nearest_on(P, px, py, _clamp(c_lo - lap, 0.0, L), _clamp(c_hi - lap, 0.0, L))
+    return s + lap, d
+
+
+@jit
+def _consider(is_min: bool, found: bool, best_k: float, best_d: float, best_s: float, s: float, d: float,
+              hint: float) -> tuple[bool, float, float, float]:
+    """The reference's choice among local minima: nearest to the hint (to 1e-12), then nearer to p."""
+    if not is_min:
+        return found, best_k, best_d, best_s
+    key = _round12(abs(s - hint))
+    if not found or key < best_k or (key == best_k and d < best_d):
+        return True, key, d, s
+    return found, best_k, best_d, best_s
+
+
+@jit
 def _nearest_near(P: Any, grid: Any, px: float, py: float, hint: float, w: float) -> float:
-    """``Path._nearest_near1``: the local minimum of the distance nearest to the hint."""
+    """``Path._nearest_near1``: the local minimum of the distance nearest to the hint.
+
+    The cells between consecutive nodes are visited in the reference's order without storing
+    them: a cell's minimum is judged when the next cell is known (the reference's ``is_min``).
+    """
     L = P[P_LENGTH]
     closed = P[P_CLOSED] != 0.0
     if closed:
         w = _pymin(w, 0.5 * L)
         lo, hi = hint - w, hint + w
         k0, k1 = math.floor(lo / L), math.floor(hi / L)
+        ng = len(grid) - 1
     else:
         hint = _clamp(hint, 0.0, L)
         lo, hi = _pymax(0.0, hint - w), _pymin(L, hint + w)
-        k0, k1 = 0, 0
-    ng = len(grid) - 1 if closed else len(grid)
-    nodes = [lo]
-    for k in range(k0, k1 + 1):
-        for j in range(ng):
-            g = grid[j] + k * L if closed else grid[j]
-            if lo < g < hi:
-                nodes.append(g)
-    nodes.append(hi)
+        k0, k1, ng = 0, 0, len(grid)
     eps = 1e-12 * _pymax(1.0, L)
-    m = len(nodes) - 1
-    s_c = [0.0] * m
-    d2 = [0.0] * m
-    at_lo = [False] * m
-    at_hi = [False] * m
-    for c in range(m):
-        c_lo, c_hi = nodes[c], nodes[c + 1]
-        lap = math.floor(0.5 * (c_lo + c_hi) / L) * L if closed else 0.0
-        s, d = _path_nearest_on(P, px, py, _clamp(c_lo - lap, 0.0, L), _clamp(c_hi - lap, 0.0, L))
-        s += lap
-        s_c[c] = s
-        d2[c] = d
-        at_lo[c] = s <= c_lo + eps
-        at_hi[c] = s >= c_hi - eps
-    found = False
-    best_k, best_d, best_s = 0.0, 0.0, 0.0
-    for c in range(m):
-        is_min = (
-            (not at_lo[c] and not at_hi[c])
-            or (c < m - 1 and at_hi[c] and at_lo[c + 1])
-            or (c == 0 and at_lo[c])
-            or (c == m - 1 and at_hi[c])
-        )
-        if not is_min:
-            continue
-        key = _round12(abs(s_c[c] - hint))
-        if not found or key < best_k or (key == best_k and d2[c] < best_d):
-            found, best_k, best_d, best_s = True, key, d2[c], s_c[c]
-    if not found:  # cannot happen for a continuous distance; as the reference
-        for c in range(m):
-            key = _round12(abs(s_c[c] - hint))
-            if c == 0 or key < best_k or (key == best_k and d2[c] < best_d):
-                best_k, best_d, best_s = key, d2[c], s_c[c]
-    return best_s
+    found, best_k, best_d, best_s = False, 0.0, 0.0, 0.0
+    any_k, any_d, any_s = 0.0, 0.0, 0.0  # the fallback: the best of all cells
+    c_lo = lo
+    c = 0
+    p_s = p_d = 0.0
+    p_lo = p_hi = False
+    total = (k1 - k0 + 1) * ng
+    for idx in range(total + 1):
+        if idx < total:
+            k, j = k0 + idx // ng, idx % ng
+            c_hi = grid[j] + k * L if closed else grid[j]
+            if not lo < c_hi < hi:
+                continue
+        else:
+            c_hi = hi
+        s, d = _cell(P, px, py, c_lo, c_hi)
+        at_lo, at_hi = s <= c_lo + eps, s >= c_hi - eps
+        if c > 0:  # the previous cell, now that its neighbour is known
+            is_min = (not p_lo and not p_hi) or (p_hi and at_lo) or (c == 1 and p_lo)
+            found, best_k, best_d, best_s = _consider(is_min, found, best_k, best_d, best_s, p_s, p_d, hint)
+        _, any_k, any_d, any_s = _consider(True, c > 0, any_k, any_d, any_s, s, d, hint)
+        p_s, p_d, p_lo, p_hi = s, d, at_lo, at_hi
+        c_lo = c_hi
+        c += 1
+    is_min = (not p_lo and not p_hi) or (c == 1 and p_lo) or p_hi  # the last cell
+    found, best_k, best_d, best_s = _consider(is_min, found, best_k, best_d, best_s, p_s, p_d, hint)
+    return best_s if found else any_s  # no local minimum cannot happen for a continuous distance
 
 
 @jit
