@@ -84,9 +84,8 @@ def _run_both(name: str, plan: Plan, record: list[tuple[RobotObservation, ...]],
     fast_steps = 0
     for step, obs in enumerate(record):
         for (cf, cr), o in zip(pairs, obs, strict=True):
-            hint_before = cf._s_hint
             _assert_close(cf.step(o), cr.step(o), (step, o.index))
-            fast_steps += cf._fast is not None and hint_before is not None and cf._pending is not None
+            fast_steps += cf._fast is not None and cf._pending is not None
             if check_state and (step % 17 == 0 or step == len(record) - 1):
                 _assert_state_close(cf, cr, (step, o.index))
     return fast_steps
@@ -98,7 +97,7 @@ def _run_both(name: str, plan: Plan, record: list[tuple[RobotObservation, ...]],
 def test_fast_step_equals_the_reference_over_a_closed_loop_run(name: str, n: int) -> None:
     plan, record = _record(n, name)
     fast_steps = _run_both(name, plan, record)
-    assert fast_steps >= (len(record) - 1) * n  # every step after the first ran compiled
+    assert fast_steps == len(record) * n  # every step ran compiled, the first (no hint) too
 
 
 @needs_numba
@@ -191,12 +190,8 @@ def test_capacity_with_a_diagnosed_fault_in_force_takes_the_reference() -> None:
     obs = [o[0] for o in record[:60]]
     cf, cr = _pair("capacity", plan, 0)
     for i, o in enumerate(obs):
-        hint = cf._s_hint
         _assert_close(cf.step(o), cr.step(o), i)
-        if i >= 30:
-            assert cf._pending is None  # the fault is in force: the reference ran
-        elif hint is not None:
-            assert cf._pending is not None
+        assert (cf._pending is None) == (i >= 30)  # from when the fault is in force, the reference
 
 
 @needs_numba
@@ -211,8 +206,9 @@ def test_the_kernel_equals_its_interpreted_source(monkeypatch: pytest.MonkeyPatc
         f = c._fast
         args = []
         last = (record[0][0].t, record[0][0].joint_angle)
-        for o in (r[0] for r in record[1:120]):
-            args.append((o.odometry, o.wheel_speeds, o.joint_angle, o.t, last[0], last[1], True, 0.3))
+        for i, o in enumerate(r[0] for r in record[1:120]):
+            hint = math.nan if i % 5 == 0 else 0.3  # nan: no hint, the global search
+            args.append((o.odometry, o.wheel_speeds, o.joint_angle, o.t, last[0], last[1], True, hint))
             last = (o.t, o.joint_angle)
         compiled = []
         for a in args:
@@ -229,6 +225,33 @@ def test_the_kernel_equals_its_interpreted_source(monkeypatch: pytest.MonkeyPatc
                 assert ck.control_step.py_func(f.consts, f.path.tolist(), f.grid.tolist(), f.table.tolist(), *a,
                                                e2, res2) == code
                 assert e2.tobytes() == e.tobytes() and (code > 1 or res2.tobytes() == res.tobytes())
+
+
+@pytest.mark.parametrize("path_name", sorted(FAST_PATHS))
+def test_the_kernels_nearest_points_are_the_paths(path_name: str) -> None:
+    from passivebot._fast import control_kernels as ck
+    from passivebot.control.fast_step import pack_path
+
+    path = FAST_PATHS[path_name]
+    packed = pack_path(path)
+    if path_name == "spline":
+        assert packed is None  # not covered: the reference's
+        return
+    assert packed is not None
+    table, grid = packed
+    rng = np.random.default_rng(11)
+    lo, hi = np.min(path.point(np.linspace(0, path.length, 50)), axis=0) - 1, np.max(
+        path.point(np.linspace(0, path.length, 50)), axis=0) + 1
+    span = 2 * path.length if path.closed else 0.3
+    for p in rng.uniform(lo, hi, (300, 2)):
+        s = ck._nearest_global(table, float(p[0]), float(p[1]))
+        assert abs(s - float(path.nearest(p))) <= 1e-12 * (1 + path.length)
+        hint = float(rng.uniform(-span, path.length + span))
+        assert ck._nearest_near(table, grid, float(p[0]), float(p[1]), hint, P.DEFAULT_WINDOW) == float(
+            path.nearest(p, hint))
+        at = ck._path_at(table, hint)
+        want = (*path.point(hint), *path.tangent(hint), float(path.heading(hint)), float(path.curvature(hint)))
+        assert at == want
 
 
 def test_pairwise_sum_is_numpys_order() -> None:

@@ -182,6 +182,41 @@ def _path_nearest_on(P: Any, px: float, py: float, lo: float, hi: float) -> tupl
 
 
 @jit
+def _seg_nearest_global(P: Any, b: int, px: float, py: float, lo: float, hi: float) -> tuple[float, float]:
+    """``Line._nearest_on`` / ``Arc._nearest_on`` (the vectorised hooks) for one point, and the
+    squared distance there as ``CompositePath._nearest_on`` sums it."""
+    if P[b] == 0.0:
+        ax, ay, tx, ty = P[b + 1], P[b + 2], P[b + 3], P[b + 4]
+        s = _clamp((px - ax) * tx + (py - ay) * ty, lo, hi)
+        dx, dy = ax + s * tx - px, ay + s * ty - py
+        return s, dx * dx + dy * dy
+    r, sign, a0 = P[b + 3], P[b + 4], P[b + 5]
+    s_star = r * ((sign * (math.atan2(py - P[b + 2], px - P[b + 1]) - a0)) % TWO_PI)
+    d_lo, d_hi = _arc_d2(P, b, px, py, lo), _arc_d2(P, b, px, py, hi)
+    s = s_star if s_star >= lo and s_star <= hi else (hi if d_hi < d_lo else lo)
+    return s, _arc_d2(P, b, px, py, s)
+
+
+@jit
+def _nearest_global(P: Any, px: float, py: float) -> float:
+    """``Path.nearest(p)`` without a hint: the nearest point of the whole path (first step)."""
+    L = P[P_LENGTH]
+    nseg = int(P[P_NSEG])
+    segs = P_OFFSETS + 2 * nseg + 1
+    if P[P_COMPOSITE] == 0.0:
+        s, _ = _seg_nearest_global(P, segs, px, py, 0.0, L)
+    else:
+        s, best_d = _clamp(0.0, 0.0, L), math.inf
+        for i in range(nseg):  # every piece meets [0, L]
+            a, b = P[P_OFFSETS + i], P[P_OFFSETS + i + 1]
+            s_loc, d = _seg_nearest_global(P, segs + SEG_SIZE * i, px, py, _clamp(0.0, a, b) - a,
+                                           _clamp(L, a, b) - a)
+            if d < best_d:
+                s, best_d = s_loc + a, d
+    return 0.0 if P[P_CLOSED] != 0.0 and s >= L else s
+
+
+@jit
 def _cell(P: Any, px: float, py: float, c_lo: float, c_hi: float) -> tuple[float, float]:
     """One cell of :func:`_nearest_near`: its nearest arc length (unwrapped) and squared distance."""
     L = P[P_LENGTH]
@@ -423,7 +458,10 @@ def control_step(C: Any, P: Any, grid: Any, table: Any, od: Any, w: Any, joint: 
     E[E_POS], E[E_POS + 1], E[E_HEADING], E[E_VEL], E[E_VEL + 1] = pox, poy, theta, vox, voy
     E[E_RATE], E[E_YAW], E[E_NU], E[E_NU + 1], E[E_NU + 2] = rate, psi, nu0, nu1, nu2
     # Plan.reference
-    s = _nearest_near(P, grid, pox, poy, hint, C[C_WINDOW])
+    if math.isnan(hint):  # no hint (the first step after a reset): the global search
+        s = _nearest_global(P, pox, poy)
+    else:
+        s = _nearest_near(P, grid, pox, poy, hint, C[C_WINDOW])
     px, py, tx, ty, heading, slope = _path_at(P, s)
     s_dot = vox * tx + voy * ty
     L = P[P_LENGTH]

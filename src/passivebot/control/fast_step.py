@@ -9,10 +9,11 @@ reference, eqs. 16–30, speed limit and allocation in one call. The Python code
 reference: :func:`build` returns None, and the controller keeps it, when numba is not enabled
 or the case is not covered (a path with other pieces than lines and arcs, a heading table or
 profile, other wheel counts, a subclass that changes the algorithm, an infinite moment
-priority), and :meth:`FastStep.__call__` returns None for the steps it leaves to it (the first
-step after a reset, whose nearest point is the global search; an observation that is not
-float arrays and floats, or is invalid; a non-finite estimate or force; a diagnosed fault in
-force).
+priority), and :meth:`FastStep.__call__` returns None for the steps it leaves to it (an
+observation that is not float arrays and floats, or is invalid or non-finite; a non-finite
+estimate or force; a diagnosed fault in force). The first step after a reset, without an arc
+length hint, takes the global nearest point (:meth:`Path.nearest <passivebot.path.Path.nearest>`
+without a hint), the others the hinted search.
 """
 
 from __future__ import annotations
@@ -182,9 +183,11 @@ class FastStep:
             and obs.valid is True
         ):
             return None
-        hint = ctrl._s_hint
-        if hint is None or t >= self.fault_at:
+        if t >= self.fault_at:
             return None
+        hint = ctrl._s_hint
+        if hint is None:
+            hint = math.nan  # the kernel's global search
         est = ctrl._estimator
         last = est._last
         res = _empty(9)
