@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +47,28 @@ FloatArray = NDArray[np.float64]
 #: ``RobotController._fast`` before the first step: the fast path is chosen then (numba loads
 #: late). False, not a fresh object, so that it survives pickling.
 _UNBUILT: Any = False
+
+
+T = TypeVar("T")
+
+
+class _LastStep(Generic[T]):
+    """``last_estimate`` / ``last_reference``: what the fast step left in its buffer is built
+    into the record when first read (most steps never read it)."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.attr = "_" + name
+
+    def __get__(self, obj: RobotController | None, owner: type | None = None) -> T | None:
+        if obj is None:
+            return None
+        obj._materialise()
+        value: T | None = getattr(obj, self.attr)
+        return value
+
+    def __set__(self, obj: RobotController, value: T | None) -> None:
+        obj._materialise()
+        setattr(obj, self.attr, value)
 
 
 def _readonly(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -130,27 +152,10 @@ class RobotController(ABC):
             self._last_estimate, self._last_reference = self._pending.estimate_and_reference()
             self._pending = None
 
-    @property
-    def last_estimate(self) -> ObjectEstimate | None:
-        """The estimate of the last step (None after a reset or a safe output)."""
-        self._materialise()
-        return self._last_estimate
-
-    @last_estimate.setter
-    def last_estimate(self, value: ObjectEstimate | None) -> None:
-        self._materialise()
-        self._last_estimate = value
-
-    @property
-    def last_reference(self) -> Reference | None:
-        """The reference of the last step (None after a reset or a safe output)."""
-        self._materialise()
-        return self._last_reference
-
-    @last_reference.setter
-    def last_reference(self, value: Reference | None) -> None:
-        self._materialise()
-        self._last_reference = value
+    #: The estimate of the last step (None after a reset or a safe output).
+    last_estimate = _LastStep[ObjectEstimate]()
+    #: The reference of the last step (None after a reset or a safe output).
+    last_reference = _LastStep[Reference]()
 
     def reset(self) -> None:
         """Forget all history (start of a run)."""
