@@ -18,7 +18,7 @@
 It is the same mathematics in the same floating-point order as the reference (no fastmath;
 the sums over robots follow numpy's pairwise summation, :func:`pairwise_sum`), so it agrees
 with the reference bit for bit except where the reference multiplies small matrices
-(``@``: BLAS may fuse a multiply and an add), about 1e-16 relative; ``tests/test_fast_control.py``
+(``@``: BLAS may fuse a multiply and an add): measured within 1e-13 relative; ``tests/test_fast_control.py``
 checks both. Constants that depend on the plan only (lever angles, moment arms, norms) are
 computed once by the reference's own numpy code (:mod:`passivebot.control.fast_step`) and
 packed into ``consts``.
