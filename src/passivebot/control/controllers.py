@@ -6,6 +6,11 @@ and nothing else. From it the controller estimates the object and every robot
 (:mod:`passivebot.control.estimation`), evaluates its virtual force, and allocates its brakes
 in its own robot frame (eq. 10, :func:`passivebot.brakes.allocate_brakes`).
 
+Fast path: with numba (the ``fast`` extra), the ``distributed`` and ``capacity`` controllers on
+a path of lines and arcs run each step as one compiled call
+(:mod:`passivebot.control.fast_step`), with the same results (``tests/test_fast_control.py``);
+this Python code is the reference and runs whenever the fast path does not cover a case.
+
 Safe output: when the observation is invalid (``valid=False``) or holds a non-finite number,
 or the computed force is not finite, the robot releases its brakes (all commands 0) and
 forgets its joint-rate history. A released passive robot is a free caster: it cannot move by
@@ -16,7 +21,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,6 +43,32 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+#: ``RobotController._fast`` before the first step: the fast path is chosen then (numba loads
+#: late). False, not a fresh object, so that it survives pickling.
+_UNBUILT: Any = False
+
+
+T = TypeVar("T")
+
+
+class _LastStep(Generic[T]):
+    """``last_estimate`` / ``last_reference``: what the fast step left in its buffer is built
+    into the record when first read (most steps never read it)."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.attr = "_" + name
+
+    def __get__(self, obj: RobotController | None, owner: type | None = None) -> T | None:
+        if obj is None:
+            return None
+        obj._materialise()
+        value: T | None = getattr(obj, self.attr)
+        return value
+
+    def __set__(self, obj: RobotController, value: T | None) -> None:
+        obj._materialise()
+        setattr(obj, self.attr, value)
 
 
 def _readonly(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -90,6 +121,9 @@ class RobotController(ABC):
     """
 
     name: ClassVar[str] = ""
+    #: Whether :mod:`passivebot.control.fast_step` may cover this algorithm (it still checks
+    #: that a subclass changes nothing); the others never load the compiled kernel.
+    _fast_capable: ClassVar[bool] = False
 
     def __init__(self, plan: Plan, index: int) -> None:
         if not isinstance(plan, Plan):
@@ -101,15 +135,33 @@ class RobotController(ABC):
         self.robot = plan.robots[self.index]
         self._estimator = ObjectEstimator(plan, self.index)
         self._s_hint: float | None = None
-        self.last_estimate: ObjectEstimate | None = None
-        self.last_reference: Reference | None = None
+        self._fast: Any = _UNBUILT
+        # The fast step leaves its estimate and reference in its buffer (self._pending) and
+        # they are built only when read: most steps never read them.
+        self._pending: Any = None
+        self._last_estimate: ObjectEstimate | None = None
+        self._last_reference: Reference | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The compiled fast step cannot be pickled: it is chosen again at the next step.
+        self._materialise()
+        return {**self.__dict__, "_fast": _UNBUILT}
+
+    def _materialise(self) -> None:
+        if self._pending is not None:
+            self._last_estimate, self._last_reference = self._pending.estimate_and_reference()
+            self._pending = None
+
+    #: The estimate of the last step (None after a reset or a safe output).
+    last_estimate = _LastStep[ObjectEstimate]()
+    #: The reference of the last step (None after a reset or a safe output).
+    last_reference = _LastStep[Reference]()
 
     def reset(self) -> None:
         """Forget all history (start of a run)."""
         self._estimator.reset()
         self._s_hint = None
-        self.last_estimate = None
-        self.last_reference = None
+        self._pending = self._last_estimate = self._last_reference = None
 
     def safe_output(self) -> ControlOutput:
         """Brakes released, no force: what the robot does when it cannot trust its sensors."""
@@ -162,6 +214,17 @@ class RobotController(ABC):
             raise TypeError(f"obs: must be a RobotObservation, got {type(obs).__name__}")
         if obs.index != self.index:
             raise ValueError(f"obs.index: this controller runs on robot {self.index}, got {obs.index!r}")
+        fast = self._fast
+        if fast is False:  # _UNBUILT
+            fast = self._fast = None
+            if self._fast_capable:
+                from passivebot.control.fast_step import build
+
+                fast = self._fast = build(self)
+        if fast is not None:
+            out = fast(self, obs)
+            if out is not None:
+                return out
         if not self._usable(obs):
             self.reset()
             return self.safe_output()
@@ -253,6 +316,7 @@ class DistributedController(RobotController):
     """
 
     name = "distributed"
+    _fast_capable = True
 
     def virtual_force_world(self, est: ObjectEstimate, ref: Reference, obs: RobotObservation) -> FloatArray:
         """Eq. 30 for this robot."""
