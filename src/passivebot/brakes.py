@@ -510,8 +510,8 @@ def allocate_brakes(robot: OmniRobot, wheel_speeds: ArrayLike, virtual_force: Ar
     if (
         type(wheel_speeds) is _ndarray
         and type(virtual_force) is _ndarray
-        and wheel_speeds.dtype is _F64
-        and virtual_force.dtype is _F64
+        and wheel_speeds.dtype == _F64
+        and virtual_force.dtype == _F64
         and wheel_speeds.ndim == 1
         and virtual_force.ndim == 1
     ):
