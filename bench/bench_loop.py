@@ -114,12 +114,33 @@ def rss_mb():
 from passivebot.scenario import load_scenario
 from passivebot.sim import simulate
 sc = load_scenario("paper").with_overrides({"path": {"kind": "loop"}})
+def reset_peak():
+    # Linux: writing 5 resets VmHWM, so the peak of numba compiling its kernels (a cold cache,
+    # as in a fresh clone) is not taken for the run's; without it, the lifetime peak.
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+def peak_mb(reset):
+    if reset:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+from passivebot.scenario import load_scenario
+from passivebot.sim import simulate
+sc = load_scenario("paper").with_overrides({"path": {"kind": "loop"}})
 simulate(sc.with_overrides({"duration": 0.02}))  # imports, numba's cache loaded: the baseline
 base = rss_mb()
+reset = reset_peak()
 run = sc.with_overrides({"duration": float(sys.argv[1]), "record_rate": 1.0 / sc.dt})
 res = simulate(run)
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-print(json.dumps({"samples": len(res.t), "base_mb": base, "peak_mb": peak}))
+print(json.dumps({"samples": len(res.t), "base_mb": base, "peak_mb": peak_mb(reset)}))
 """
 
 #: Samples of one simulated hour at the paper's 100 Hz.
