@@ -5,11 +5,12 @@ Each sweep runs in a fresh process (``python -c``), through the public ``run_swe
 sweep -j N`` would: both pay the pool's start-up (the fork server importing the simulation and
 loading the compiled kernels), and neither inherits it from the other.
 
-The cases: 3 human speeds x 4 durations (2 to 5 s, so the cases differ in length; the paper
-path is long enough that none completes early) = 12 cases, ~42 simulated seconds. Eight equal
-4 s cases (the earlier set) were ~18 s of work against ~1.5 s of serial start-up, so the
-start-up alone capped the efficiency near 0.93 on an idle machine; this set keeps the bench
-under a minute and the start-up under a tenth of the work.
+The cases: 3 human speeds x 4 durations (6 to 15 s, so the cases differ in length; a fast
+human finishes the path before 15 s, which only shortens that case) = 12 cases, ~120 simulated
+seconds, ~15 s of work on one core since the control step is compiled. With 2 to 5 s cases
+(the earlier set, sized for the slower Python step) the work had shrunk to ~6 s against ~0.8 s
+of serial start-up, which alone capped the efficiency near 0.88 on an idle machine; this set
+keeps the start-up near a twentieth of the work and the bench under a minute.
 
 Supporting figures: ``sweep_startup_s`` (the 1-worker wall time not spent in cases: pool
 start-up and the per-case writes) and ``sweep_case_slowdown`` (mean wall time of a case on 2
@@ -47,7 +48,7 @@ def sweep_run(workers: int, speeds: str, durations: str) -> dict[str, float]:
 
 
 def run(tiny: bool = False) -> dict[str, float]:
-    speeds, durations = ("0.3,0.4", "0.1") if tiny else ("0.2,0.35,0.5", "2,3,4,5")
+    speeds, durations = ("0.3,0.4", "0.1") if tiny else ("0.2,0.35,0.5", "6,9,12,15")
     r1 = sweep_run(1, speeds, durations)
     r2 = sweep_run(2, speeds, durations)
     return {
