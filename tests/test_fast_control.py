@@ -111,14 +111,38 @@ def test_fast_step_with_a_speed_limit_and_a_heading_offset(name: str) -> None:
     assert limited  # the run moved
 
 
+class _TangentPlusSine:
+    """A heading law the kernel cannot see inside: any object with heading(s) and rate(s)."""
+
+    def __init__(self, path: Any) -> None:
+        self.path = path
+
+    def heading(self, s: Any) -> Any:
+        return self.path.heading(s) + 0.1 * np.sin(s)
+
+    def rate(self, s: Any) -> Any:
+        return self.path.curvature(s) + 0.1 * np.cos(s)
+
+
 def test_a_heading_profile_falls_back_to_the_reference() -> None:
-    # Any heading law but the tangent (plus a constant) is the reference's (e.g. the scenario's
-    # tangent-offset profile: a HeadingProfile the control layer cannot see inside).
-    base, record = _record(2, "distributed", variant="offset", **{"path.orientation_offset_deg": 12.0})
-    c = make_controller("distributed", base, 0)
+    # Any heading law but the tangent (plus a constant) is the reference's.
+    base, record = _record(2, "distributed")
+    plan = dataclasses.replace(base, orientation=_TangentPlusSine(base.path))
+    c = make_controller("distributed", plan, 0)
     c.step(record[0][0])
     assert c._fast is None
-    assert _run_both("distributed", base, record[:60]) == 0
+    assert _run_both("distributed", plan, record[:60]) == 0
+
+
+@needs_numba
+def test_the_scenarios_orientation_offset_runs_compiled() -> None:
+    # build_plan gives a constant-offset OrientationProfile, which the kernel covers.
+    base, record = _record(2, "distributed", variant="offset", **{"path.orientation_offset_deg": 12.0})
+    assert isinstance(base.orientation, P.OrientationProfile) and base.orientation.mode == "offset"
+    c = make_controller("distributed", base, 0)
+    c.step(record[0][0])
+    assert c._fast is not None
+    assert _run_both("distributed", base, record[:60]) > 0
 
 
 #: Paths of lines and arcs other than the paper's (those of tests/test_fast.py).

@@ -924,20 +924,6 @@ def build_path(scenario: Scenario) -> Path:
     return pth.from_waypoints(np.asarray(spec.points, dtype=float), corner_radius=spec.corner_radius)
 
 
-class _TangentOffset:
-    """Desired heading = path tangent + a constant offset (``heading(s)``, ``rate(s)``, rad, rad/m)."""
-
-    def __init__(self, path: Path, offset: float) -> None:
-        self._path = path
-        self._offset = offset
-
-    def heading(self, s: Any) -> Any:
-        return self._path.heading(s) + self._offset
-
-    def rate(self, s: Any) -> Any:
-        return self._path.curvature(s)
-
-
 def build_plan(scenario: Scenario, controller_name: str | None = None, *, path: Path | None = None) -> Plan:
     """The plan every robot knows in advance: layouts, attachments, path, gains, period.
 
@@ -955,6 +941,7 @@ def build_plan(scenario: Scenario, controller_name: str | None = None, *, path: 
     passivebot.control.Plan
     """
     from passivebot import control
+    from passivebot.path import OrientationProfile
 
     CONTROLLERS = control.CONTROLLERS
     if controller_name is not None and controller_name not in CONTROLLERS:
@@ -977,7 +964,7 @@ def build_plan(scenario: Scenario, controller_name: str | None = None, *, path: 
         path=p,
         kp=c.kp * np.eye(2),
         kd=c.kd * np.eye(2),
-        orientation=None if offset == 0.0 else _TangentOffset(p, offset),
+        orientation=None if offset == 0.0 else OrientationProfile.constant_offset(offset),
         control_period=scenario.control_period,
         v_eps=c.v_eps,
         speed_limit=limit,
