@@ -109,6 +109,36 @@ def _tolist(a: Any) -> list[float]:
     return [float(x) for x in np.asarray(a, dtype=float).ravel()]
 
 
+#: Field kinds of the wire schema and their checks; a ``floats`` field has a fixed length or
+#: takes the length of the list in another field (``("floats", "wheel_speeds")``).
+_CHECKS = {"int": _int, "float": _float, "bool": _bool, "strs": _str_list}
+Spec = dict[str, tuple[str, int | str | None]]
+
+
+def _wire_body(msg: Any) -> dict[str, Any]:
+    """The body of a message (every field but the header's ``seq`` and ``stamp``), msgpack-ready."""
+    out: dict[str, Any] = {}
+    for f in fields(msg):
+        if f.name in ("seq", "stamp"):
+            continue
+        v = getattr(msg, f.name)
+        out[f.name] = list(v) if isinstance(v, tuple) else dict(v) if isinstance(v, dict) else v
+    return out
+
+
+def _parse_fields(spec: Spec, d: dict[str, Any]) -> dict[str, Any]:
+    """Check the fields of ``spec`` in ``d``, in the spec's order (the first bad one is named)."""
+    out: dict[str, Any] = {}
+    for name, (kind, n) in spec.items():
+        if kind == "floats":
+            if isinstance(n, str):  # the length of another list field
+                n = len(d[n]) if isinstance(d[n], list) else -1
+            out[name] = _floats(name, d[name], int(n or 0))
+        else:
+            out[name] = _CHECKS[kind](name, d[name])
+    return out
+
+
 @dataclass(frozen=True)
 class ObservationMsg:
     """Robot ``robot``'s sensor readings at control step ``step`` (plant -> robot)."""
@@ -155,33 +185,23 @@ class ObservationMsg:
             valid=self.valid,
         )
 
+    _SPEC: ClassVar[Spec] = {
+        "robot": ("int", None),
+        "step": ("int", None),
+        "t": ("float", None),
+        "wheel_angles": ("floats", "wheel_speeds"),
+        "wheel_speeds": ("floats", "wheel_speeds"),
+        "joint_angle": ("float", None),
+        "odometry": ("floats", 3),
+        "valid": ("bool", None),
+    }
+
     def _body(self) -> dict[str, Any]:
-        return {
-            "robot": self.robot,
-            "step": self.step,
-            "t": self.t,
-            "wheel_angles": list(self.wheel_angles),
-            "wheel_speeds": list(self.wheel_speeds),
-            "joint_angle": self.joint_angle,
-            "odometry": list(self.odometry),
-            "valid": self.valid,
-        }
+        return _wire_body(self)
 
     @classmethod
     def _parse(cls, seq: int, stamp: int, d: dict[str, Any]) -> ObservationMsg:
-        k = len(d["wheel_speeds"]) if isinstance(d["wheel_speeds"], list) else -1
-        return cls(
-            seq=seq,
-            stamp=stamp,
-            robot=_int("robot", d["robot"]),
-            step=_int("step", d["step"]),
-            t=_float("t", d["t"]),
-            wheel_angles=_floats("wheel_angles", d["wheel_angles"], k),
-            wheel_speeds=_floats("wheel_speeds", d["wheel_speeds"], k),
-            joint_angle=_float("joint_angle", d["joint_angle"]),
-            odometry=_floats("odometry", d["odometry"], 3),  # type: ignore[arg-type]
-            valid=_bool("valid", d["valid"]),
-        )
+        return cls(seq=seq, stamp=stamp, **_parse_fields(cls._SPEC, d))
 
 
 @dataclass(frozen=True)
@@ -244,39 +264,26 @@ class CommandMsg:
             feasible=self.feasible,
         )
 
+    _SPEC: ClassVar[Spec] = {
+        "robot": ("int", None),
+        "step": ("int", None),
+        "t": ("float", None),
+        "commands": ("floats", "commands"),
+        "virtual_force": ("floats", 2),
+        "brake_force": ("floats", 2),
+        "assist": ("floats", 2),
+        "feasible": ("bool", None),
+        "safe": ("bool", None),
+        "obs_stamp": ("int", None),
+        "obs_received": ("int", None),
+    }
+
     def _body(self) -> dict[str, Any]:
-        return {
-            "robot": self.robot,
-            "step": self.step,
-            "t": self.t,
-            "commands": list(self.commands),
-            "virtual_force": list(self.virtual_force),
-            "brake_force": list(self.brake_force),
-            "assist": list(self.assist),
-            "feasible": self.feasible,
-            "safe": self.safe,
-            "obs_stamp": self.obs_stamp,
-            "obs_received": self.obs_received,
-        }
+        return _wire_body(self)
 
     @classmethod
     def _parse(cls, seq: int, stamp: int, d: dict[str, Any]) -> CommandMsg:
-        k = len(d["commands"]) if isinstance(d["commands"], list) else -1
-        return cls(
-            seq=seq,
-            stamp=stamp,
-            robot=_int("robot", d["robot"]),
-            step=_int("step", d["step"]),
-            t=_float("t", d["t"]),
-            commands=_floats("commands", d["commands"], k),
-            virtual_force=_floats("virtual_force", d["virtual_force"], 2),  # type: ignore[arg-type]
-            brake_force=_floats("brake_force", d["brake_force"], 2),  # type: ignore[arg-type]
-            assist=_floats("assist", d["assist"], 2),  # type: ignore[arg-type]
-            feasible=_bool("feasible", d["feasible"]),
-            safe=_bool("safe", d["safe"]),
-            obs_stamp=_int("obs_stamp", d["obs_stamp"]),
-            obs_received=_int("obs_received", d["obs_received"]),
-        )
+        return cls(seq=seq, stamp=stamp, **_parse_fields(cls._SPEC, d))
 
 
 @dataclass(frozen=True)
@@ -294,14 +301,7 @@ class StatusMsg:
     counters: dict[str, int] = field(default_factory=dict)
 
     def _body(self) -> dict[str, Any]:
-        return {
-            "robot": self.robot,
-            "state": self.state,
-            "pid": self.pid,
-            "subscriptions": list(self.subscriptions),
-            "publications": list(self.publications),
-            "counters": dict(self.counters),
-        }
+        return _wire_body(self)
 
     @classmethod
     def _parse(cls, seq: int, stamp: int, d: dict[str, Any]) -> StatusMsg:
