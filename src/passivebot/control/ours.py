@@ -47,7 +47,14 @@ capacity) was measured worse than the paper one behind the other, and is not shi
      paper, wheel 0 at 0: 1.15° -> 112° (the object is lost); three robots in a row, front
      robot with all brakes released: 5.99° -> 7.23°; rear robot: 2.12° -> 1.52°;
    - its force only: 5.99° -> 5.75° and 2.12° -> 2.46°; its moment only (left out of
-     ``N_un``): 5.99° -> 15.8° (not finished), paper wheel 0: 1.15° -> 3.80°.
+     ``N_un``): 5.99° -> 15.8° (not finished), paper wheel 0: 1.15° -> 3.80°;
+   - the failed robot using its live brakes without the zero-moment constraint (its best
+     force, the moment spinning it about its joint): paper robot 1 wheel 2 1.19° -> 1.01°,
+     but robot 0 wheel 0 1.15° -> 1.51° and wheel 1 1.34° -> 1.52°.
+
+   The shipped rule itself is not safe everywhere: three robots in a row, front robot's
+   wheel 0 released, 6.66° undiagnosed but 16.2° (not finished) diagnosed. Declare a fault to
+   this controller only where it was measured to help.
 
    No rule gains in every case: with two robots the one left cannot brake for both (a whole
    robot's failure is lost with every controller: 94° undiagnosed, 59-90° with each rule), and
