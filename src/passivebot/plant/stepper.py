@@ -150,30 +150,22 @@ def velocity_step(
         e_free, e_post, work, brake, rolling, joint = step_energies(
             A, v_free, vp, Qh, sol.impulses, ws, model.rolling, model.joint, dt, model.has_damping
         )
-        return StepOutput(
-            velocity=vp,
-            free_velocity=v_free,
-            impulses=sol.impulses,
-            wheel_speeds=ws,
-            sticking=sol.sticking,
-            metric_energy_free=e_free,
-            metric_energy_post=e_post,
-            human_work=work,
-            brake_dissipation=brake,
-            rolling_dissipation=rolling,
-            joint_dissipation=joint,
-        )
-    jr = model.joint_rates(vp) if model.has_damping else vp
+    else:
+        jr = model.joint_rates(vp) if model.has_damping else vp
+        e_free, e_post = float(0.5 * v_free @ (A @ v_free)), float(0.5 * vp @ (A @ vp))
+        work, brake = float(dt * Qh @ vp), float(-sol.impulses @ ws)
+        rolling = float(dt * (model.rolling @ (ws * ws))) if model.has_damping else 0.0
+        joint = float(dt * (model.joint @ (jr * jr))) if model.has_damping else 0.0
     return StepOutput(
         velocity=vp,
         free_velocity=v_free,
         impulses=sol.impulses,
         wheel_speeds=ws,
         sticking=sol.sticking,
-        metric_energy_free=float(0.5 * v_free @ (A @ v_free)),
-        metric_energy_post=float(0.5 * vp @ (A @ vp)),
-        human_work=float(dt * Qh @ vp),
-        brake_dissipation=float(-sol.impulses @ ws),
-        rolling_dissipation=float(dt * (model.rolling @ (ws * ws))) if model.has_damping else 0.0,
-        joint_dissipation=float(dt * (model.joint @ (jr * jr))) if model.has_damping else 0.0,
+        metric_energy_free=e_free,
+        metric_energy_post=e_post,
+        human_work=work,
+        brake_dissipation=brake,
+        rolling_dissipation=rolling,
+        joint_dissipation=joint,
     )
