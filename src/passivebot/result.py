@@ -22,7 +22,7 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -41,6 +41,52 @@ _MARKER = "COMPLETE"
 
 class ResultError(ValueError):
     """A result directory that is missing, partial, corrupt or of an unknown format."""
+
+
+class _Derived:
+    """A :class:`Result` array the simulator does not store: computed from others on each read.
+
+    Constructed without it (the default), the result computes it at every read, as a new
+    read-only array; given one (a loaded result, one built by hand), the result keeps and
+    returns that array. Only a quantity that is by definition an exact function of stored
+    ones, with the same floating-point operations as the controllers use, is derived, so
+    the values are those that storing it gave, bit for bit.
+    """
+
+    def __init__(self, derive: Callable[[Result], FloatArray]) -> None:
+        self._derive = derive
+        self._name = ""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self._name = name
+
+    @overload
+    def __get__(self, obj: None, owner: Any = None) -> _Derived: ...
+    @overload
+    def __get__(self, obj: Result, owner: Any = None) -> FloatArray: ...
+    def __get__(self, obj: Result | None, owner: Any = None) -> FloatArray | _Derived:
+        if obj is None:
+            return self
+        stored = obj.__dict__.get(self._name)
+        if stored is not None:
+            return stored
+        value = self._derive(obj)
+        value.setflags(write=False)  # a write to it would be lost
+        return value
+
+    def __set__(self, obj: Result, value: ArrayLike | _Derived | None) -> None:
+        # The dataclass default is the descriptor itself: nothing stored, derive on read.
+        obj.__dict__[self._name] = None if value is None or value is self else value
+
+    def stored(self, obj: Result) -> bool:
+        """Whether ``obj`` holds this array rather than deriving it."""
+        return obj.__dict__.get(self._name) is not None
+
+
+def _assist_from_forces(r: Result) -> FloatArray:
+    # F_a = F_v - F_w (eq. 10): what every controller returns as its assist (the reference
+    # step, the compiled one, the free and the safe outputs alike), the same subtraction.
+    return np.subtract(r.virtual_force, r.brake_force)
 
 
 @dataclass(eq=False)
@@ -79,7 +125,9 @@ class Result:
         ``theta_o`` minus the desired heading, wrapped to (-pi, pi], rad.
     virtual_force, brake_force, assist_force : ndarray, shape (T, n, 2)
         Each robot's virtual force, the brake force it realises and the assist it needs
-        (eq. 10), world frame, N.
+        (eq. 10), world frame, N. ``assist_force`` is ``virtual_force - brake_force`` by
+        definition: left out of the constructor (as the simulator does, to save its memory), it
+        is computed at each read, as a read-only array; given, it is kept as given.
     feasible : ndarray of bool, shape (T, n)
         Whether each virtual force lay in its feasible polygon.
     control_feasible : ndarray of bool, shape (C, n)
@@ -117,7 +165,9 @@ class Result:
     orientation_error: FloatArray
     virtual_force: FloatArray
     brake_force: FloatArray
-    assist_force: FloatArray
+    # Keyword-only, so that its default (derive it) can sit among fields without one, in its
+    # place in fields() and so in ARRAY_FIELDS and arrays.npz.
+    assist_force: _Derived = field(default=_Derived(_assist_from_forces), kw_only=True)
     feasible: NDArray[np.bool_]
     control_feasible: NDArray[np.bool_]
     path_points: FloatArray
@@ -360,7 +410,6 @@ def compute_metrics(
     position_error: ArrayLike,
     orientation_error: ArrayLike,
     human_force: ArrayLike,
-    assist_force: ArrayLike,
     kinetic_energy: ArrayLike,
     human_work: ArrayLike,
     dissipation: ArrayLike,
@@ -369,6 +418,8 @@ def compute_metrics(
     control_feasible: ArrayLike,
     completed: bool,
     finish_time: float | None,
+    assist_force: ArrayLike | None = None,
+    virtual_force: ArrayLike | None = None,
     brake_force: ArrayLike | None = None,
     moving_mass: float | None = None,
 ) -> dict[str, Any]:
@@ -386,8 +437,6 @@ def compute_metrics(
         rad.
     human_force : array-like, shape (T, 2)
         N.
-    assist_force : array-like, shape (T, n, 2)
-        N.
     kinetic_energy, human_work, dissipation : array-like, shape (T,)
         J (the last two cumulative).
     brake_torques, wheel_speeds : array-like, shape (T, n, k)
@@ -398,6 +447,10 @@ def compute_metrics(
         Whether the object reached the path end.
     finish_time : float or None
         When it did, s.
+    assist_force : array-like, shape (T, n, 2), optional
+        N. Without it, ``virtual_force - brake_force`` (eq. 10), which both must then be given.
+    virtual_force : array-like, shape (T, n, 2), optional
+        Each robot's virtual force, world frame, N.
     brake_force : array-like, shape (T, n, 2), optional
         Each robot's brake force (what its allocation realises), world frame, N.
     moving_mass : float, optional
@@ -418,48 +471,93 @@ def compute_metrics(
         ``tau * phi_dot`` (never positive for a brake, up to rounding);
         ``peak_brake_deceleration_mps2`` = max over samples of ``|sum_k brake_force_k| /
         moving_mass`` (None without both).
+
+    Raises
+    ------
+    ValueError
+        If neither ``assist_force`` nor both ``virtual_force`` and ``brake_force`` are given.
+
+    Notes
+    -----
+    Of a one-hour run every full-length temporary is ~3 MB a value per sample, so none is
+    made but one (T,) buffer, filled a block of samples at a time and reused for each mean in
+    turn: a value per sample comes from the same operations on its own sample whatever the
+    block, a maximum does not depend on the order, and each mean is numpy's over a whole
+    contiguous (T,) array as before, so every metric is the whole-array expression's bit for
+    bit (``tests/test_memory.py`` checks it against them).
     """
-    # The (T, n, k) product first and dropped at once: of a one-hour run it is ~17 MB, and it
-    # should not sit beside the other temporaries at the peak of the run's memory.
-    power = np.asarray(brake_torques, dtype=float) * np.asarray(wheel_speeds, dtype=float)
-    max_power = float(np.max(power)) if power.size else 0.0
-    del power
+    if assist_force is None and (virtual_force is None or brake_force is None):
+        raise ValueError("compute_metrics: give assist_force, or virtual_force and brake_force")
     tt = np.asarray(t, dtype=float)
     e = np.asarray(position_error, dtype=float)
-    eo = np.degrees(np.abs(np.asarray(orientation_error, dtype=float)))
-    fh = np.linalg.norm(np.asarray(human_force, dtype=float), axis=-1)
-    fa = _per_sample(_force_sum, np.asarray(assist_force, dtype=float))
+    oe = np.asarray(orientation_error, dtype=float)
+    hf = np.asarray(human_force, dtype=float)
     ke = np.asarray(kinetic_energy, dtype=float)
     work = np.asarray(human_work, dtype=float)
     diss = np.asarray(dissipation, dtype=float)
+    bt = np.asarray(brake_torques, dtype=float)
+    ws = np.asarray(wheel_speeds, dtype=float)
+    vf = None if virtual_force is None else np.asarray(virtual_force, dtype=float)
+    bf = None if brake_force is None else np.asarray(brake_force, dtype=float)
+    fa = None if assist_force is None else np.asarray(assist_force, dtype=float)
+    n_samples = e.shape[0]
+    buf = np.empty(n_samples)
+    # Fill buf with one value per sample from (start, stop) -> block values, a block at a time.
+    def fill(values: Callable[[int, int], FloatArray]) -> FloatArray:
+        for i in range(0, n_samples, _BLOCK):
+            j = min(i + _BLOCK, n_samples)
+            buf[i:j] = values(i, j)
+        return buf
+
+    def block_max(values: Callable[[int, int], FloatArray], size: int) -> float:
+        return max(float(np.max(values(i, min(i + _BLOCK, size)))) for i in range(0, size, _BLOCK))
+
+    max_power = block_max(lambda i, j: bt[i:j] * ws[i:j], bt.shape[0]) if bt.size else 0.0
+    ke0 = ke[0]
+    energy_error = block_max(lambda i, j: np.abs(ke[i:j] - ke0 + diss[i:j] - work[i:j]), ke.shape[0])
+    peak_decel: float | None = None
+    if bf is not None and moving_mass is not None:
+        b = bf  # |sum_k brake_force_k| per sample, all robots together
+        peak_decel = block_max(lambda i, j: _total_force(b[i:j]), b.shape[0]) / float(moving_mass) if b.size else 0.0
     cf = np.asarray(control_feasible, dtype=bool)
     infeasible = float(np.mean(~np.all(cf, axis=-1))) if cf.shape[0] > 0 else 0.0
-    peak_decel: float | None = None
-    if brake_force is not None and moving_mass is not None:
-        bf = np.asarray(brake_force, dtype=float)
-        total = _per_sample(_total_force, bf)  # (T,): |sum_k brake_force_k|
-        peak_decel = float(np.max(total)) / float(moving_mass) if bf.size else 0.0
+
+    max_e = float(np.max(e))
+    rms_e = float(np.sqrt(np.mean(np.square(e, out=buf))))  # e**2
+    eo = fill(lambda i, j: np.degrees(np.abs(oe[i:j])))
+    max_eo = float(np.max(eo))
+    rms_eo = float(np.sqrt(np.mean(np.square(eo, out=buf))))
+    fh = fill(lambda i, j: np.linalg.norm(hf[i:j], axis=-1))
+    mean_fh, peak_fh = float(np.mean(fh)), float(np.max(fh))
+    if fa is not None:
+        a = fa
+        fa_sum = fill(lambda i, j: _force_sum(a[i:j]))  # sum_k |F_a,k| per sample
+    else:
+        assert vf is not None and bf is not None
+        v, b = vf, bf
+        fa_sum = fill(lambda i, j: _force_sum(v[i:j] - b[i:j]))
+    mean_fa = float(np.mean(fa_sum))
     return {
-        "rms_position_error_m": float(np.sqrt(np.mean(e**2))),
-        "max_position_error_m": float(np.max(e)),
-        "rms_orientation_error_deg": float(np.sqrt(np.mean(eo**2))),
-        "max_orientation_error_deg": float(np.max(eo)),
+        "rms_position_error_m": rms_e,
+        "max_position_error_m": max_e,
+        "rms_orientation_error_deg": rms_eo,
+        "max_orientation_error_deg": max_eo,
         "completed": bool(completed),
         "time_to_finish_s": float(finish_time) if completed and finish_time is not None else None,
         "duration_s": float(tt[-1] - tt[0]),
         "human_work_J": float(work[-1]),
-        "mean_human_force_N": float(np.mean(fh)),
-        "peak_human_force_N": float(np.max(fh)),
-        "mean_assist_force_N": float(np.mean(fa)),
+        "mean_human_force_N": mean_fh,
+        "peak_human_force_N": peak_fh,
+        "mean_assist_force_N": mean_fa,
         "infeasible_fraction": infeasible,
-        "energy_balance_error_J": float(np.max(np.abs(ke - ke[0] + diss - work))),
+        "energy_balance_error_J": energy_error,
         "max_brake_power_W": max_power,
         "peak_brake_deceleration_mps2": peak_decel,
     }
 
 
-# Samples per block of :func:`_per_sample`.
-_BLOCK = 1 << 14
+# Samples per block of :func:`compute_metrics` and :func:`_per_sample`.
+_BLOCK = 1 << 12
 
 
 def _per_sample(fn: Callable[[FloatArray], FloatArray], a: FloatArray) -> FloatArray:

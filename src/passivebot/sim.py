@@ -270,7 +270,6 @@ class Simulation:
         rec["orientation_error"].append(wrap_angle(float(q[2]) - heading_d))
         rec["virtual_force"].append(np.array([o.virtual_force for o in outputs]))
         rec["brake_force"].append(np.array([o.brake_force for o in outputs]))
-        rec["assist_force"].append(np.array([o.assist for o in outputs]))
         rec["feasible"].append(np.array([o.feasible for o in outputs], dtype=bool))
 
     def finish(self) -> Result:
@@ -295,7 +294,7 @@ class Simulation:
             position_error=arrays["position_error"],
             orientation_error=arrays["orientation_error"],
             human_force=arrays["human_force"],
-            assist_force=arrays["assist_force"],
+            virtual_force=arrays["virtual_force"],
             kinetic_energy=arrays["kinetic_energy"],
             human_work=arrays["human_work"],
             dissipation=arrays["dissipation"],
@@ -444,6 +443,7 @@ _RECORDED = (
     "orientation_error",
     "virtual_force",
     "brake_force",
-    "assist_force",
     "feasible",
 )
+# Not recorded: the assist ``F_a = F_v - F_w`` (eq. 10), which the result derives from the
+# virtual and brake forces bit for bit (32 bytes a sample for two robots).
