@@ -161,9 +161,12 @@ def peak_rss_1h(d1: float, d2: float) -> dict[str, float]:
     their peak RSS against the number of samples is the memory of one sample, recorder and
     result together (the result is the recorder's buffer, so that is all of it, with the
     per-sample temporaries of the metrics), and ``peak(d2) + slope * (360 000 - samples(d2))``
-    is the hour's peak. Not in the slope: the control steps' feasibility flags (2 bytes per
-    robot pair and 5 ms step, 1.4 MB an hour). The baseline (imports, numba's compiled
-    kernels) is reported apart; it does not grow with the run.
+    is the hour's peak. Both runs must record more samples than the metrics' block
+    (``passivebot.result._BLOCK``, 4096): its temporaries are then the same in both peaks and
+    not in the slope (a shorter first run would take their growth for per-sample memory). Not
+    in the slope: the control steps' feasibility flags (2 bytes per robot pair and 5 ms step,
+    1.4 MB an hour). The baseline (imports, numba's compiled kernels) is reported apart; it
+    does not grow with the run.
     """
     r1, r2 = rss_run(d1), rss_run(d2)
     slope = max(0.0, (r2["peak_mb"] - r1["peak_mb"]) / (r2["samples"] - r1["samples"]))
