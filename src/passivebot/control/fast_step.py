@@ -106,7 +106,7 @@ def build(ctrl: RobotController) -> FastStep | None:
     if mode is None:
         return None
     own = DistributedController if mode == 0.0 else CapacityController
-    for name, base in (("step", RobotController), ("_allocate", RobotController),
+    for name, base in (("step", RobotController), ("_allocate", own if mode else RobotController),
                        ("all_virtual_forces", RobotController), ("virtual_force_world", own),
                        ("brake_target", own if mode else RobotController)):
         if getattr(cls, name) is not getattr(base, name):

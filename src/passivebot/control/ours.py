@@ -73,14 +73,14 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from passivebot.brakes import feasible_force_polygon
-from passivebot.control.controllers import RobotController
+from passivebot.brakes import _convex_hull, _force_map, _slice_vertices, _zero_moment_map, feasible_force_polygon
+from passivebot.control.controllers import ControlOutput, RobotController, _readonly
 from passivebot.control.estimation import ObjectEstimate
 from passivebot.control.paper import _cannot_generate, _missing_moment_share, check_compensation_inputs
 from passivebot.control.plan import Plan, Reference
 from passivebot.control.virtual import _object_frame, _world_frame
 from passivebot.errors import check_array
-from passivebot.kinematics import _body_from_world, _world_from_body
+from passivebot.kinematics import OmniRobot, _body_from_world, _world_from_body
 from passivebot.observation import RobotObservation
 
 __all__ = [
@@ -367,6 +367,104 @@ def _moment_weighted_projection(polygon: ArrayLike, target: ArrayLike, arm: Arra
     return np.asarray(S_inv @ _nearest_on_polygon(poly @ S.T, S @ x))
 
 
+
+# --------------------------------------------------------------------------- diagnosed faults
+
+
+def _fault_bounds(
+    robot: OmniRobot, wheel_speeds: FloatArray, levels: dict[int, float]
+) -> tuple[FloatArray, FloatArray]:
+    """Eq. 1's torque bounds with each failed wheel at its stuck level.
+
+    A failed brake stuck at level ``c`` (0: it gives nothing) resists its wheel with ``c``
+    whenever the wheel turns (``tau = -c sgn(phi_dot)``, fixed) and holds it with up to ``c``
+    at rest.
+    """
+    tmax, eps = robot.max_brake_torque, robot.speed_eps
+    w = wheel_speeds
+    lo = np.where(w > eps, -tmax, np.where(w < -eps, 0.0, -tmax))
+    hi = np.where(w > eps, 0.0, tmax)
+    for i, c in levels.items():
+        if w[i] > eps:
+            lo[i] = hi[i] = -c
+        elif w[i] < -eps:
+            lo[i] = hi[i] = c
+        else:
+            lo[i], hi[i] = -c, c
+    return lo.astype(float), hi.astype(float)
+
+
+def _speed_key(robot: OmniRobot, wheel_speeds: FloatArray) -> tuple[int, ...]:
+    eps = robot.speed_eps
+    return tuple(0 if abs(x) <= eps else (1 if x > 0 else 2) for x in wheel_speeds.tolist())
+
+
+def _faulty_polygon(robot: OmniRobot, lo: FloatArray, hi: FloatArray) -> FloatArray | None:
+    """The zero-moment force polygon of the torque box ``[lo, hi]`` (None if the slice is empty)."""
+    verts = _slice_vertices(robot, lo, hi)
+    if len(verts) == 0:
+        return None
+    a, _ = _force_map(robot)
+    return _convex_hull(verts @ a.T, robot.max_brake_torque * float(np.max(np.abs(a))))
+
+
+#: Candidate yaws of :func:`_best_yaw` (5° apart).
+_YAW_GRID = np.arange(72) * (2.0 * math.pi / 72)
+_YAW_C, _YAW_S = np.cos(_YAW_GRID), np.sin(_YAW_GRID)
+
+
+class _FaultyRobot:
+    """A robot with diagnosed failed brakes: its polygons by speed pattern, and the best yaw.
+
+    Every robot can build this for any failed robot from the plan alone (layout and stuck
+    levels), so the failed robot and the others agree on what it can do at a given yaw.
+    """
+
+    def __init__(self, robot: OmniRobot, levels: dict[int, float]) -> None:
+        self.robot = robot
+        self.levels = dict(levels)
+        self._polys: dict[tuple[int, ...], FloatArray | None] = {}
+        self._jv = np.asarray(robot.wheel_jacobian[:, :2])
+
+    def polygon(self, wheel_speeds: FloatArray) -> FloatArray | None:
+        key = _speed_key(self.robot, wheel_speeds)
+        if key not in self._polys:
+            lo, hi = _fault_bounds(self.robot, wheel_speeds, self.levels)
+            self._polys[key] = _faulty_polygon(self.robot, lo, hi)
+        return self._polys[key]
+
+    def yaw_costs(
+        self, v_world: FloatArray, f_world: FloatArray, arm_world: FloatArray, priority: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """For every candidate yaw of the grid (turning stopped, ``omega = 0``): the relative
+        error of the best force (metric of :func:`moment_weighted_projection`) and that force
+        in the world frame, shapes (72,) and (72, 2)."""
+        c, s = _YAW_C, _YAW_S
+        vb = np.stack([c * v_world[0] + s * v_world[1], -s * v_world[0] + c * v_world[1]], axis=1)
+        speeds = vb @ self._jv.T
+        pn = math.hypot(float(arm_world[0]), float(arm_world[1]))
+        u = arm_world / pn if pn > 0.0 else np.zeros(2)
+        rho = 0.0 if math.isinf(priority) else priority
+
+        def norm2(d: FloatArray) -> float:
+            return float(d @ d) + rho * float(d @ u) ** 2
+
+        scale = norm2(f_world) + 1e-12
+        costs = np.full(len(c), math.inf)
+        best = np.zeros((len(c), 2))
+        for k in range(len(c)):
+            poly = self.polygon(speeds[k])
+            if poly is None:
+                continue
+            fb = np.array([c[k] * f_world[0] + s[k] * f_world[1], -s[k] * f_world[0] + c[k] * f_world[1]])
+            ab = np.array([c[k] * arm_world[0] + s[k] * arm_world[1], -s[k] * arm_world[0] + c[k] * arm_world[1]])
+            q = _moment_weighted_projection(poly, fb, ab, priority)
+            qw = np.array([c[k] * q[0] - s[k] * q[1], s[k] * q[0] + c[k] * q[1]])
+            best[k] = qw
+            costs[k] = norm2(qw - f_world) / scale
+        return costs, best
+
+
 class CapacityController(RobotController):
     """Ours: eq. 30 with :func:`signed_compensation`, realised on the robot's own exact polygon by
     :func:`moment_weighted_projection` with :attr:`moment_priority` (module docstring)."""
@@ -378,11 +476,42 @@ class CapacityController(RobotController):
     #: error and more human work; see the report).
     moment_priority: ClassVar[float] = 10.0
 
+    #: What a diagnosed brake failure changes (module docstring, item 3): ``"share"`` the
+    #: others share the failed robot's moment; ``"none"`` nothing; ``"realise"`` the failed
+    #: robot realises its force on the polygon its live brakes give; ``"steer"`` it also turns
+    #: its yaw (a deliberate brake moment) to where that polygon best gives its force;
+    #: ``"steer-share"`` steer and share; ``"steer-residual"`` steer, and the others share only
+    #: the moment the failed robot cannot make at its best yaw.
+    fault_rule: ClassVar[str] = "share"
+    #: Yaw steering: desired turn rate per rad of yaw error (1/s), its bound (rad/s), the
+    #: dead band (rad), the wheel torque per rad/s of turn-rate error (N m s) and its bound
+    #: (N m, on one live wheel), the speed below
+    #: which the robot does not steer (m/s) and the cost of turning away (per rad²).
+    yaw_gain: ClassVar[float] = 3.0
+    yaw_rate_max: ClassVar[float] = 1.5
+    yaw_deadband: ClassVar[float] = math.radians(3.0)
+    spin_gain: ClassVar[float] = 1.0
+    turn_torque_max: ClassVar[float] = 2.0
+    steer_min_speed: ClassVar[float] = 0.02
+    yaw_penalty: ClassVar[float] = 0.05
+
     def __init__(self, plan: Plan, index: int) -> None:
         super().__init__(plan, index)
         # The polygon depends on the wheel speeds only through their sign pattern (rest,
         # forward, backward per wheel), so it is computed once per pattern met.
         self._polygons: dict[tuple[int, ...], FloatArray] = {}
+        self._faulty_robots: dict[tuple[int, tuple[tuple[int, float], ...]], _FaultyRobot] = {}
+
+    def _levels(self, robot: int, t: float) -> dict[int, float]:
+        """The stuck levels of ``robot``'s diagnosed failed brakes in force at ``t``, by wheel."""
+        return {f.wheel: f.level for f in self.plan.faults if f.robot == robot and t >= f.at}
+
+    def _faulty(self, robot: int, levels: dict[int, float]) -> _FaultyRobot:
+        key = (robot, tuple(sorted(levels.items())))
+        fr = self._faulty_robots.get(key)
+        if fr is None:
+            fr = self._faulty_robots[key] = _FaultyRobot(self.plan.robots[robot], levels)
+        return fr
 
     def _polygon(self, wheel_speeds: FloatArray) -> FloatArray:
         eps = self.robot.speed_eps
@@ -404,8 +533,51 @@ class CapacityController(RobotController):
         comp = _signed_compensation(r_re, velocities, forces_o, self.plan.v_eps)
         faulty = sorted({f.robot for f in self.plan.faults if obs.t >= f.at})
         if faulty:  # only while a declared fault is in force: the checked entry point is fine
-            comp = comp + fault_compensation(r_re, velocities, forces_o, faulty, v_eps=self.plan.v_eps)
+            rule = self.fault_rule
+            if rule in ("share", "steer-share"):
+                comp = comp + fault_compensation(r_re, velocities, forces_o, faulty, v_eps=self.plan.v_eps)
+            elif rule == "steer-residual":
+                comp = comp + self._residual_compensation(est, velocities, forces_o, comp, faulty, obs.t)
         return np.asarray(forces[self.index] + _world_frame(est.heading, comp[self.index]))
+
+    def _residual_compensation(
+        self,
+        est: ObjectEstimate,
+        velocities: FloatArray,
+        forces_o: FloatArray,
+        comp: FloatArray,
+        faulty: Sequence[int],
+        t: float,
+    ) -> FloatArray:
+        """The moment each failed robot cannot make even at its best yaw, shared like ``N_un``."""
+        r = self.plan.r_re
+        n = r.shape[0]
+        p = _moment_arm(r)
+        unable = np.asarray(_cannot_generate(velocities, forces_o, self.plan.v_eps), dtype=bool)
+        failed = np.zeros(n, dtype=bool)
+        missing = 0.0
+        for j in faulty:
+            failed[j] = True
+            if unable[j]:
+                continue
+            fj = forces_o[j] + comp[j]
+            fr = self._faulty(j, self._levels(j, t))
+            costs, best = fr.yaw_costs(
+                est.robot_velocities[j],
+                _world_frame(est.heading, fj),
+                _world_from_body(est.heading, p[j]),
+                self.moment_priority,
+            )
+            k = int(np.argmin(costs))
+            q = _object_frame(est.heading, best[k]) if math.isfinite(float(costs[k])) else np.zeros(2)
+            missing += float((fj - q) @ p[j])
+        arm = np.linalg.norm(p, axis=-1)
+        takes = ~failed & ~unable & (arm > 0.0)
+        total = float(arm[takes].sum())
+        if missing == 0.0 or total == 0.0:
+            return np.zeros((n, 2))
+        unit = p / np.where(arm > 0.0, arm, 1.0)[..., None]
+        return np.asarray(np.where(takes[..., None], (missing / total) * unit, 0.0))
 
     def brake_target(self, force_robot: FloatArray, obs: RobotObservation, est: ObjectEstimate) -> FloatArray:
         """Keep the planned moment on the exact polygon of this robot's current motion."""
@@ -413,3 +585,85 @@ class CapacityController(RobotController):
         arm_robot = _body_from_world(est.own_yaw, arm_world)
         poly = self._polygon(np.asarray(obs.wheel_speeds, dtype=float))
         return _moment_weighted_projection(poly, force_robot, arm_robot, self.moment_priority)
+
+    def _allocate(self, force_world: FloatArray, est: ObjectEstimate, obs: RobotObservation) -> ControlOutput:
+        """The reference allocation, unless this robot has a diagnosed failed brake and the
+        fault rule makes it use the brakes it has (:attr:`fault_rule`)."""
+        if self.fault_rule not in ("realise", "steer", "steer-share", "steer-residual") or self.robot.n_wheels != 3:
+            return super()._allocate(force_world, est, obs)
+        levels = self._levels(self.index, float(obs.t))
+        if not levels:
+            return super()._allocate(force_world, est, obs)
+        robot = self.robot
+        fr = self._faulty(self.index, levels)
+        w = np.asarray(obs.wheel_speeds, dtype=float)
+        poly = fr.polygon(w)
+        if poly is None:  # a stuck level no zero-moment torques balance: the reference
+            return super()._allocate(force_world, est, obs)
+        psi = est.own_yaw
+        arm_world = _world_from_body(est.heading, _moment_arm(self.plan.r_re[self.index]))
+        q = _moment_weighted_projection(
+            poly, _body_from_world(psi, force_world), _body_from_world(psi, arm_world), self.moment_priority
+        )
+        lo, hi = _fault_bounds(robot, w, levels)
+        tau = np.clip(_zero_moment_map(robot) @ q, lo, hi)
+        if self.fault_rule != "realise":
+            tau = self._steer(fr, tau, lo, hi, levels, force_world, arm_world, est)
+        brake_world = _world_from_body(psi, tau @ robot.wheel_jacobian[:, :2])
+        return ControlOutput(
+            commands=_readonly(np.abs(tau)),
+            virtual_force=_readonly(force_world),
+            brake_force=_readonly(brake_world),
+            assist=_readonly(force_world - brake_world),
+            feasible=bool(np.all(np.abs(force_world - brake_world) <= 1e-9 * (1.0 + np.abs(force_world)))),
+        )
+
+    def _steer(
+        self,
+        fr: _FaultyRobot,
+        tau: FloatArray,
+        lo: FloatArray,
+        hi: FloatArray,
+        levels: dict[int, float],
+        force_world: FloatArray,
+        arm_world: FloatArray,
+        est: ObjectEstimate,
+    ) -> FloatArray:
+        """Add to the zero-moment torques the brake moment that turns the robot toward the yaw
+        where its live brakes best give ``force_world``."""
+        nu = est.own_body_velocity
+        psi = est.own_yaw
+        v_world = _world_from_body(psi, np.asarray(nu[:2], dtype=float))
+        omega_des = 0.0
+        if math.hypot(float(v_world[0]), float(v_world[1])) > self.steer_min_speed and np.any(force_world != 0.0):
+            costs, _ = fr.yaw_costs(v_world, force_world, arm_world, self.moment_priority)
+            d = (_YAW_GRID - psi + math.pi) % (2.0 * math.pi) - math.pi
+            total = costs + self.yaw_penalty * d * d
+            k = int(np.argmin(total))
+            if math.isfinite(float(total[k])):
+                e = -float(d[k])  # psi - psi*
+                if abs(e) > self.yaw_deadband:
+                    omega_des = min(max(-self.yaw_gain * e, -self.yaw_rate_max), self.yaw_rate_max)
+        dn = min(max(self.spin_gain * (omega_des - float(nu[2])), -self.turn_torque_max), self.turn_torque_max)
+        if dn == 0.0:
+            return tau
+        # One live wheel takes the extra torque: the one whose force side effect (this robot
+        # frame) leaves the force nearest to the target, in the metric of the realisation.
+        a = self.robot.wheel_jacobian[:, :2]
+        f_body = _body_from_world(psi, force_world)
+        arm_b = _body_from_world(psi, arm_world)
+        pn = math.hypot(float(arm_b[0]), float(arm_b[1]))
+        u = arm_b / pn if pn > 0.0 else np.zeros(2)
+        best, best_cost = tau, math.inf
+        for i in range(len(tau)):
+            if i in levels:
+                continue
+            trial = tau.copy()
+            trial[i] = min(max(trial[i] + dn, lo[i]), hi[i])
+            if abs(trial[i]) <= abs(tau[i]):  # turn by braking harder, not by releasing
+                continue
+            d = trial @ a - f_body
+            cost = float(d @ d) + self.moment_priority * float(d @ u) ** 2
+            if cost < best_cost:
+                best, best_cost = trial, cost
+        return best
