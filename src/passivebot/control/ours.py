@@ -485,13 +485,14 @@ class CapacityController(RobotController):
     fault_rule: ClassVar[str] = "share"
     #: Yaw steering: desired turn rate per rad of yaw error (1/s), its bound (rad/s), the
     #: dead band (rad), the wheel torque per rad/s of turn-rate error (N m s) and its bound
-    #: (N m, on one live wheel), the speed below
+    #: (N m, on one live wheel turning faster than ``turn_min_wheel_speed`` rad/s), the speed below
     #: which the robot does not steer (m/s) and the cost of turning away (per rad²).
     yaw_gain: ClassVar[float] = 3.0
     yaw_rate_max: ClassVar[float] = 1.5
     yaw_deadband: ClassVar[float] = math.radians(3.0)
     spin_gain: ClassVar[float] = 1.0
     turn_torque_max: ClassVar[float] = 2.0
+    turn_min_wheel_speed: ClassVar[float] = 0.2
     steer_min_speed: ClassVar[float] = 0.02
     yaw_penalty: ClassVar[float] = 0.05
 
@@ -634,10 +635,22 @@ class CapacityController(RobotController):
         nu = est.own_body_velocity
         psi = est.own_yaw
         v_world = _world_from_body(psi, np.asarray(nu[:2], dtype=float))
+        w = np.asarray(self.robot.wheel_speeds(nu), dtype=float)
+        slip = self.turn_min_wheel_speed
+        # A wheel at rest is held, not turned: only wheels turning now can brake a turn.
+        up = [i for i in range(len(w)) if i not in levels and w[i] < -slip]
+        down = [i for i in range(len(w)) if i not in levels and w[i] > slip]
+        can_up, can_down = bool(up), bool(down)
         omega_des = 0.0
         if math.hypot(float(v_world[0]), float(v_world[1])) > self.steer_min_speed and np.any(force_world != 0.0):
             costs, _ = fr.yaw_costs(v_world, force_world, arm_world, self.moment_priority)
             d = (_YAW_GRID - psi + math.pi) % (2.0 * math.pi) - math.pi
+            # A brake turns the robot only the way its wheel turns it (it dissipates): a turn
+            # that no live, turning wheel can brake for now goes the other way round.
+            if not can_up:
+                d = np.where(d > 0.0, d - 2.0 * math.pi, d)
+            if not can_down:
+                d = np.where(d < 0.0, d + 2.0 * math.pi, d)
             total = costs + self.yaw_penalty * d * d
             k = int(np.argmin(total))
             if math.isfinite(float(total[k])):
@@ -655,9 +668,7 @@ class CapacityController(RobotController):
         pn = math.hypot(float(arm_b[0]), float(arm_b[1]))
         u = arm_b / pn if pn > 0.0 else np.zeros(2)
         best, best_cost = tau, math.inf
-        for i in range(len(tau)):
-            if i in levels:
-                continue
+        for i in up if dn > 0.0 else down:
             trial = tau.copy()
             trial[i] = min(max(trial[i] + dn, lo[i]), hi[i])
             if abs(trial[i]) <= abs(tau[i]):  # turn by braking harder, not by releasing
