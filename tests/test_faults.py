@@ -1,10 +1,11 @@
 """Plant faults and their compensation: encoder dropout, diagnosed brake failures in the plan.
 
-Design (documented in :func:`passivebot.control.fault_compensation`): a brake failure is a
-*diagnosed* fault declared in the shared plan (``brakes.faults[i].diagnosed``), so every robot
-knows it without messages; the robots without a fault then share the moment of the failed
-robot's virtual force, exactly as eq. 21–23 share the moment of a robot that cannot generate
-its force.
+Design (documented in :func:`passivebot.control.fault_compensation` and the module docstring of
+:mod:`passivebot.control.ours`): a brake failure is a *diagnosed* fault declared in the shared
+plan (``brakes.faults[i].diagnosed``), so every robot knows it without messages; where it was
+measured not to hurt (two robots, a brake that gives nothing) the robots without a fault share
+the moment of the failed robot's virtual force, exactly as eq. 21–23 share the moment of a
+robot that cannot generate its force; every other diagnosed fault runs as undiagnosed.
 """
 
 from __future__ import annotations
@@ -198,3 +199,93 @@ def test_diagnosed_must_be_a_bool() -> None:
             {"brakes.faults": [{"robot": 0, "wheel": 0, "mode": "stuck_zero", "diagnosed": "yes"}]}
         )
     assert info.value.problems == ["brakes.faults[0].diagnosed: input should be a valid boolean, got 'yes'"]
+
+
+# --- which diagnosed faults ours acts on (measured: tools/fault_table.py, ours' docstring) ----
+
+
+def _diagnosed(name: str, robot: int, mode: str = "stuck_zero", **extra: object) -> object:
+    fault = {"robot": robot, "wheel": 0, "at": 0.0, "mode": mode, "diagnosed": True, **extra}
+    return load_scenario(name).with_overrides({"brakes.faults": [fault]})
+
+
+def test_the_shipped_rule_acts_only_where_sharing_was_measured_not_to_hurt() -> None:
+    from passivebot.control.ours import CapacityController
+
+    assert CapacityController.fault_rule == "gated"
+    two = build_plan(_diagnosed("paper", 0))  # type: ignore[arg-type]
+    assert make_controller("capacity", two, 1).acted_faults() == two.faults  # type: ignore[attr-defined]
+    # A brake stuck at a level still brakes; three robots already correct the pose themselves.
+    stuck = build_plan(_diagnosed("paper", 0, "stuck_value", value=2.0))  # type: ignore[arg-type]
+    assert make_controller("capacity", stuck, 1).acted_faults() == ()  # type: ignore[attr-defined]
+    three = build_plan(_diagnosed("three-robots", 0))  # type: ignore[arg-type]
+    assert three.faults and make_controller("capacity", three, 1).acted_faults() == ()  # type: ignore[attr-defined]
+
+
+FAST = {"dt": 0.005, "control_period": 0.005, "record_rate": 50.0}
+
+
+def test_a_diagnosed_fault_ours_does_not_act_on_runs_exactly_as_undiagnosed() -> None:
+    from passivebot.sim import simulate
+
+    # Three robots in a row, front robot's wheel 0 released: sharing measured 6.66° -> 16.2°
+    # (not finished); gated, the diagnosed run is the undiagnosed one, compiled step included.
+    runs = []
+    for diagnosed in (False, True):
+        fault = {"robot": 0, "wheel": 0, "at": 0.0, "mode": "stuck_zero", "diagnosed": diagnosed}
+        s = load_scenario("three-robots").with_overrides({**FAST, "duration": 8.0, "brakes.faults": [fault]})
+        runs.append(simulate(s, "capacity").metrics)
+    assert runs[0] == runs[1]
+
+
+def test_diagnosed_sharing_gains_where_the_rule_acts() -> None:
+    from passivebot.sim import simulate
+
+    # One behind the other, the front robot's wheel 2 released: measured 21.5° undiagnosed,
+    # 6.8° diagnosed over the whole path (tools/fault_table.py settings).
+    out = {}
+    for diagnosed in (False, True):
+        fault = {"robot": 0, "wheel": 2, "at": 0.0, "mode": "stuck_zero", "diagnosed": diagnosed}
+        s = load_scenario("paper-inline").with_overrides({**FAST, "brakes.faults": [fault]})
+        out[diagnosed] = simulate(s, "capacity").metrics
+    assert out[True]["completed"] and out[False]["completed"]
+    assert out[True]["rms_orientation_error_deg"] < 0.5 * out[False]["rms_orientation_error_deg"]
+
+
+@pytest.mark.parametrize("rule", ["share", "gated", "none", "realise", "steer", "steer-share", "steer-residual"])
+def test_no_fault_rule_changes_a_healthy_step(rule: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    from passivebot.control.ours import CapacityController
+
+    s = load_scenario("paper")
+    plan = build_plan(s)
+    plant = Plant(build_plant_params(s), rng=np.random.default_rng(0))
+    state = plant.reset(v0=[0.3, 0.02, 0.05, 0, 0])
+    reference = [make_controller("capacity", plan, j) for j in range(2)]
+    monkeypatch.setattr(CapacityController, "fault_rule", rule)
+    trial = [make_controller("capacity", plan, j) for j in range(2)]
+    for _ in range(20):
+        obs = plant.observe(state)
+        a = [c.step(o) for c, o in zip(reference, obs, strict=True)]
+        b = [c.step(o) for c, o in zip(trial, obs, strict=True)]
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x.commands, y.commands)
+            np.testing.assert_array_equal(x.virtual_force, y.virtual_force)
+        state = plant.step(state, np.stack([x.commands for x in a]))
+
+
+def test_a_released_wheel_leaves_a_segment_across_the_body_that_brakes_the_motion() -> None:
+    # The kinematics behind the yaw-steering rule (measured, not shipped): a PRP whose wheel 0
+    # (at 90°, rolling along the body x axis) gives nothing brakes with zero moment only along
+    # its body y axis, against the motion's y component, and only while the motion is within
+    # 60° of that axis (wheels 1 and 2 then turn opposite ways).
+    from passivebot.control.ours import _FaultyRobot
+    from passivebot.kinematics import OmniRobot
+
+    prp = OmniRobot()
+    fr = _FaultyRobot(prp, {0: 0.0})
+    along_y = fr.polygon(prp.wheel_speeds([0.0, 0.3, 0.0]))
+    assert along_y is not None
+    np.testing.assert_allclose(np.sort(along_y[:, 1]), [-math.sqrt(3) * 5.6 / 0.05, 0.0], atol=1e-9)
+    np.testing.assert_allclose(along_y[:, 0], 0.0, atol=1e-9)
+    along_x = fr.polygon(prp.wheel_speeds([0.3, 0.0, 0.0]))
+    np.testing.assert_allclose(along_x, [[0.0, 0.0]], atol=1e-9)  # type: ignore[arg-type]

@@ -45,6 +45,15 @@ def test_every_fault_row_is_a_valid_scenario(label: str, overrides: dict[str, ob
     assert (changed.model_dump() != base.model_dump()) == bool(overrides), label
 
 
+def test_every_arrangement_row_is_a_valid_scenario_with_the_fault_it_names() -> None:
+    jobs = fault_table.arrangement_jobs(False)
+    assert len(jobs) == 2 * len(fault_table.ARRANGEMENTS)
+    for label, controller, overrides, _, name in jobs:
+        (fault,) = load_scenario(name).with_overrides(overrides).brakes.faults
+        assert controller == "capacity" and fault.mode == "stuck_zero" and fault.wheel == 0
+        assert fault.diagnosed == label.endswith(", diagnosed"), label
+
+
 def _metrics(oe: float, work: float) -> dict[str, float]:
     return {"rms_orientation_error_deg": oe, "human_work_J": work}
 

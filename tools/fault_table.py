@@ -4,7 +4,9 @@ Prints a Markdown table (for the README): one row per fault and controller with 
 position and heading errors, the human's work and peak force, and the finish time. Faults:
 a brake stuck at zero or at a value (robot 0, wheel 0, from the start; undiagnosed, and for
 ours also declared in the plan), a noisy wheel encoder, encoder dropout, odometry drift and
-brake lag.
+brake lag. A second table gives ours with a brake stuck at zero, undiagnosed and diagnosed,
+in the other arrangements (``paper-inline``; ``three-robots`` with the fault on the front or
+the rear robot).
 
 Usage::
 
@@ -44,16 +46,23 @@ FAULTS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("brake lag 50 ms", {"brakes.lag": 0.05}),
 )
 
+#: (scenario, robot, label) of the second table: wheel 0 stuck at 0 from t = 0, ours only.
+ARRANGEMENTS: tuple[tuple[str, int, str], ...] = (
+    ("paper-inline", 0, "paper-inline, robot 0 (front)"),
+    ("three-robots", 0, "three-robots, robot 0 (front)"),
+    ("three-robots", 2, "three-robots, robot 2 (rear)"),
+)
+
 CONTROLLERS = ("free", "nondistributed", "distributed", "capacity")
 FAST = {"dt": 0.005, "control_period": 0.005, "record_rate": 50.0}
 
 
-def _run(job: tuple[str, str, dict[str, Any], bool]) -> tuple[str, str, dict[str, Any]]:
-    label, controller, overrides, full = job
+def _run(job: tuple[str, str, dict[str, Any], bool, str]) -> tuple[str, str, dict[str, Any]]:
+    label, controller, overrides, full, name = job
     from passivebot.scenario import load_scenario
     from passivebot.sim import simulate
 
-    scenario = load_scenario("paper")
+    scenario = load_scenario(name)
     if not full:
         scenario = scenario.with_overrides(FAST)
     if overrides:
@@ -61,14 +70,25 @@ def _run(job: tuple[str, str, dict[str, Any], bool]) -> tuple[str, str, dict[str
     return label, controller, simulate(scenario, controller).metrics
 
 
-def jobs(full: bool) -> list[tuple[str, str, dict[str, Any], bool]]:
-    """Every (fault, controller) run; a diagnosed fault matters to ours only."""
+def jobs(full: bool) -> list[tuple[str, str, dict[str, Any], bool, str]]:
+    """Every (fault, controller) run of the paper scenario; a diagnosed fault matters to ours only."""
     out = []
     for label, overrides in FAULTS:
         for c in CONTROLLERS:
             if "diagnosed" in label and c != "capacity":
                 continue
-            out.append((label, c, overrides, full))
+            out.append((label, c, overrides, full, "paper"))
+    return out
+
+
+def arrangement_jobs(full: bool) -> list[tuple[str, str, dict[str, Any], bool, str]]:
+    """Ours with robot ``r``'s wheel 0 stuck at 0, undiagnosed and diagnosed, per arrangement."""
+    out = []
+    for name, robot, label in ARRANGEMENTS:
+        for diagnosed in (False, True):
+            fault = {"robot": robot, "wheel": 0, "at": 0.0, "mode": "stuck_zero", "diagnosed": diagnosed}
+            tag = f"{label}: brake stuck at 0{', diagnosed' if diagnosed else ''}"
+            out.append((tag, "capacity", {"brakes.faults": [fault]}, full, name))
     return out
 
 
@@ -96,14 +116,17 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs")
     args = parser.parse_args(argv)
     work = jobs(args.full)
+    more = arrangement_jobs(args.full)
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as pool:
-            rows = list(pool.map(_run, work))
+            rows = list(pool.map(_run, work + more))
     else:
-        rows = [_run(j) for j in work]
+        rows = [_run(j) for j in work + more]
     steps = "1 ms plant, 5 ms control" if args.full else "5 ms plant and control"
     print(f"Paper scenario ({steps}); faults on robot 0, wheel 0 from t = 0.\n")
-    print(table(rows))
+    print(table(rows[: len(work)]))
+    print(f"\nOther arrangements, ours ({steps}); wheel 0 of the robot named, from t = 0.\n")
+    print(table(rows[len(work) :]))
 
 
 if __name__ == "__main__":

@@ -316,8 +316,8 @@ class BrakeFault(_Model):
     """A brake that fails at time ``at``: it then gives 0 or a fixed torque magnitude.
 
     ``diagnosed``: the fault is declared in the shared plan, so every robot knows it (our
-    controller then compensates the moment the failed brake no longer makes); false = an
-    undiagnosed fault that only the plant knows.
+    controller compensates it where that was measured to help, see
+    :mod:`passivebot.control.ours`); false = an undiagnosed fault that only the plant knows.
     """
 
     robot: Annotated[int, Field(strict=True, ge=0)]

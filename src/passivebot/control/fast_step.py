@@ -11,9 +11,11 @@ or the case is not covered (a path with other pieces than lines and arcs, a head
 profile, other wheel counts, a subclass that changes the algorithm, an infinite moment
 priority), and :meth:`FastStep.__call__` returns None for the steps it leaves to it (an
 observation that is not float arrays and floats, or is invalid or non-finite; a non-finite
-estimate or force; a diagnosed fault in force). The first step after a reset, without an arc
-length hint, takes the global nearest point (:meth:`Path.nearest <passivebot.path.Path.nearest>`
-without a hint), the others the hinted search.
+estimate or force; a diagnosed fault in force that ours' fault rule acts on,
+:meth:`CapacityController.acted_faults <passivebot.control.ours.CapacityController.acted_faults>`).
+The first step after a reset, without an arc length hint, takes the global nearest point
+(:meth:`Path.nearest <passivebot.path.Path.nearest>` without a hint), the others the hinted
+search.
 """
 
 from __future__ import annotations
@@ -171,7 +173,9 @@ class FastStep:
         self.scratch = np.zeros(ck.scratch_size(n))
         self.kernel = entry_point(ck.control_step)
         self.n = n
-        faults = plan.faults if mode else ()  # the paper's controller ignores faults
+        # The paper's controller ignores faults; ours leaves to the reference step only those
+        # its fault rule acts on.
+        faults = cast(CapacityController, ctrl).acted_faults() if mode else ()
         self.fault_at = min((f.at for f in faults), default=math.inf)
 
     def __call__(self, ctrl: RobotController, obs: RobotObservation) -> ControlOutput | None:

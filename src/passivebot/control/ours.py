@@ -29,39 +29,85 @@ table of variants, ``tools/controller_variants.py``, shows the same in five pert
 A first design (the part of each force a brake can give under a half-plane model, shares by
 capacity) was measured worse than the paper one behind the other, and is not shipped.
 
-3. **Diagnosed brake faults** (:func:`fault_compensation`). A failed brake is declared in the
-   shared plan (``Plan.faults``; no messages, no inference from the object's response), and
-   the robots without a fault share the moment of the failed robot's virtual force. Measured
-   on the paper scenario (5 ms plant and control, ``tools/fault_table.py``), robot 0 wheel 0
-   stuck at 0: rms heading error 1.15° undiagnosed, 1.16° diagnosed (position 3.65 vs
-   3.82 cm); stuck at 2 N m: 1.11° both; robot 0 wheel 1 stuck at 0: 1.34° -> 1.31°. So no
-   useful gain: the part of the failed robot's force that is lost depends on its yaw, which
-   the others cannot observe (its free joint turns by up to 160° on this path), and sharing
-   its whole moment helps only as often as it over-corrects. Alternatives measured and not
-   shipped (same settings; rms heading error, undiagnosed -> diagnosed):
+3. **Diagnosed brake faults** (:attr:`CapacityController.fault_rule`, :func:`fault_compensation`).
+   A failed brake is declared in the shared plan (``Plan.faults``; no messages, no inference
+   from the object's response). Shipped (``"gated"``): with two robots and a brake that gives
+   nothing (stuck at 0), the robots without a fault share the moment of the failed robot's
+   virtual force; every other diagnosed fault runs exactly as undiagnosed (compiled step
+   included: the same bits, ``tests/test_faults.py``). Measured on 24 cases (5 ms plant and
+   control as ``tools/fault_table.py``; wheel 0, 1, 2 of one robot stuck at 0 or at 2 N m
+   from t = 0: robot 0 side by side (``paper``) and in front (``paper-inline``), the front
+   robot 0 and the rear robot 2 of ``three-robots``); rms heading error in degrees for wheels
+   0 / 1 / 2, x = not finished; ``gated`` is ``share`` in the rows marked ``*``, undiagnosed
+   in the others:
+
+   =====================  =========================  ========================  ==========================
+   case                   undiagnosed                share (former default)    steer (yaw steering)
+   =====================  =========================  ========================  ==========================
+   paper, at 0 *          1.15 / 1.34 / 4.07         1.16 / 1.31 / 4.07        13.6x / 1.73 / 2.62
+   paper, 2 N m           1.11 / 0.94 / 1.12         1.11 / 0.94 / 1.12        12.0x / 11.1x / 11.9x
+   inline, at 0 *         41.3x / 44.1x / 21.5       17.0x / 28.2x / 6.79      31.0x / 16.3x / 40.7x
+   inline, 2 N m          1.10 / 1.00 / 1.11         0.95 / 1.55 / 1.25        4.40x / 4.13x / 3.57x
+   three, front, at 0     6.66 / 3.98 / 1.42         16.2x / 15.3x / 1.65      7.54x / 10.2x / 12.1x
+   three, front, 2 N m    1.11 / 1.16 / 1.30         1.09 / 1.54 / 1.66        2.38x / 2.80x / 2.12x
+   three, rear, at 0      3.51 / 17.4 / 3.48         12.5x / 30.7x / 4.25      4.04x / 3.80 / 4.09x
+   three, rear, 2 N m     2.33 / 2.49 / 1.69         0.87 / 2.48 / 1.49        2.52x / 2.76x / 2.37x
+   =====================  =========================  ========================  ==========================
+
+   ``share`` gains in 6 cases, hurts in 10 and makes 4 that finished undiagnosed fail (all
+   with three robots: their healthy robots' own PD terms already steer the pose, so the
+   take-over double counts); a brake stuck at 2 N m still brakes, so the failed robot still
+   makes much of its force and giving its whole moment away over-corrects (inline, wheel 1 at
+   2 N m: 1.00° -> 1.55°). Gated, it keeps the three gains with two robots and a brake at 0
+   (inline: 21.5° -> 6.79°, and the two lost cases less lost) and the neutral side-by-side
+   rows, gives up three gains at 2 N m that no plan-level test tells from the losses beside
+   them (inline wheel 0 1.10° -> 0.95°, rear wheel 0 2.33° -> 0.87°, rear wheel 2 1.69° ->
+   1.49°), and is never worse than undiagnosed.
+   The part of the failed robot's force that is lost depends on its yaw, which the others
+   cannot observe (its free joint turns by up to 160° on the paper path).
+
+   ``steer`` (measured, not shipped; ``"steer"``, ``"steer-share"``, ``"steer-residual"``
+   select it): the failed robot, which knows its own fault and its yaw, realises its force on
+   the polygon its live brakes give and turns its body about the free joint so that polygon
+   faces the force it needs. With wheel ``i`` released a PRP brakes with zero moment only
+   along that wheel's radius, against the motion's component along it, and only while the
+   motion is within 60° of it (the two live wheels then turn opposite ways): a segment that
+   turns with the body (``tests/test_faults.py``). The robot picks, among 72 yaws, the one at
+   which that segment best gives its force in the metric of the realisation (a cost for
+   turning away), and brakes one turning live wheel up to 2 N m harder to turn there (a
+   moment, which the joint does not pass). It gains in 4 of 24 cases (paper wheel 2 at 0:
+   4.07° -> 2.62°; three-robots rear wheel 1 at 0: 17.4° -> 3.80°; two lost inline cases less
+   lost) and makes 19 fail that finished undiagnosed: a lateral force comes only with a
+   braking component (the segment is at most 60° from the motion), whose moment the
+   realisation weighs most, so the best yaw often gives nearly nothing; a brake only
+   dissipates, so a turn needs a wheel turning the right way (at the 60° edge the wheel that
+   would turn the robot back is at rest and the robot pivots on it) and the robot spends long
+   spells at the wrong yaw; and the turning torques brake the object (human work up to 168 J
+   against 59-98 J undiagnosed). A first version (the turning torque on any allowed wheel, up
+   to 7.5 N m) stopped the object (paper wheel 0: 31°).
+   ``steer-residual`` (the others share only the moment the failed robot cannot make at its
+   best yaw, which they compute from the plan and their estimate of its velocity): paper
+   wheel 0 at 0 3.88°, at 2 N m 12.0° (not finished); not measured further.
+
+   Earlier alternatives, measured and not shipped (paper, robot 0 wheel 0 at 0 unless said;
+   undiagnosed -> diagnosed):
 
    - the failed robot realising its force on the polygon its remaining brakes really give
-     (eq. 3's box with the failed wheel's bounds fixed): 1.15° -> 2.27°, the robot can then
-     push only along one line;
+     (``"realise"``, eq. 3's box with the failed wheel's bounds fixed, no steering): 1.15° ->
+     2.27°, the robot can then push only along one line;
    - the others taking over the failed robot's whole wrench (force and moment, minimum-norm):
-     paper, wheel 0 at 0: 1.15° -> 112° (the object is lost); three robots in a row, front
-     robot with all brakes released: 5.99° -> 7.23°; rear robot: 2.12° -> 1.52°;
+     1.15° -> 112° (the object is lost); three robots in a row, front robot with all brakes
+     released: 5.99° -> 7.23°; rear robot: 2.12° -> 1.52°;
    - its force only: 5.99° -> 5.75° and 2.12° -> 2.46°; its moment only (left out of
      ``N_un``): 5.99° -> 15.8° (not finished), paper wheel 0: 1.15° -> 3.80°;
    - the failed robot using its live brakes without the zero-moment constraint (its best
      force, the moment spinning it about its joint): paper robot 1 wheel 2 1.19° -> 1.01°,
-     but robot 0 wheel 0 1.15° -> 1.51° and wheel 1 1.34° -> 1.52°.
-
-   The shipped rule itself is not safe everywhere: three robots in a row, front robot's
-   wheel 0 released, 6.66° undiagnosed but 16.2° (not finished) diagnosed. Declare a fault to
-   this controller only where it was measured to help.
+     but robot 0 wheel 0 1.15° -> 1.51° and wheel 1 1.34° -> 1.52°;
+   - predicting the failed wheel's loss assuming the robot aligned with the object: 3.16°.
 
    No rule gains in every case: with two robots the one left cannot brake for both (a whole
    robot's failure is lost with every controller: 94° undiagnosed, 59-90° with each rule), and
-   with three the two healthy robots' own PD terms already steer the object's pose, so the
-   take-over double counts as often as it helps. A first version that predicted the failed
-   wheel's loss assuming the robot aligned with the object measured worse (3.16° for wheel 0)
-   and was replaced.
+   with three the two healthy robots' own PD terms already steer the object's pose.
 """
 
 from __future__ import annotations
@@ -77,7 +123,7 @@ from passivebot.brakes import _convex_hull, _force_map, _slice_vertices, _zero_m
 from passivebot.control.controllers import ControlOutput, RobotController, _readonly
 from passivebot.control.estimation import ObjectEstimate
 from passivebot.control.paper import _cannot_generate, _missing_moment_share, check_compensation_inputs
-from passivebot.control.plan import Plan, Reference
+from passivebot.control.plan import DiagnosedFault, Plan, Reference
 from passivebot.control.virtual import _object_frame, _world_frame
 from passivebot.errors import check_array
 from passivebot.kinematics import OmniRobot, _body_from_world, _world_from_body
@@ -476,13 +522,15 @@ class CapacityController(RobotController):
     #: error and more human work; see the report).
     moment_priority: ClassVar[float] = 10.0
 
-    #: What a diagnosed brake failure changes (module docstring, item 3): ``"share"`` the
-    #: others share the failed robot's moment; ``"none"`` nothing; ``"realise"`` the failed
-    #: robot realises its force on the polygon its live brakes give; ``"steer"`` it also turns
-    #: its yaw (a deliberate brake moment) to where that polygon best gives its force;
-    #: ``"steer-share"`` steer and share; ``"steer-residual"`` steer, and the others share only
-    #: the moment the failed robot cannot make at its best yaw.
-    fault_rule: ClassVar[str] = "share"
+    #: What a diagnosed brake failure changes (module docstring, item 3). ``"gated"`` (shipped):
+    #: ``"share"`` where it was measured not to hurt (two robots, a brake stuck at 0), nothing
+    #: elsewhere (:meth:`acted_faults`). Measured and not shipped: ``"share"`` the others share
+    #: the failed robot's moment; ``"none"`` nothing; ``"realise"`` the failed robot realises
+    #: its force on the polygon its live brakes give; ``"steer"`` it also turns its yaw (a
+    #: deliberate brake moment) to where that polygon best gives its force; ``"steer-share"``
+    #: steer and share; ``"steer-residual"`` steer, and the others share only the moment the
+    #: failed robot cannot make at its best yaw.
+    fault_rule: ClassVar[str] = "gated"
     #: Yaw steering: desired turn rate per rad of yaw error (1/s), its bound (rad/s), the
     #: dead band (rad), the wheel torque per rad/s of turn-rate error (N m s) and its bound
     #: (N m, on one live wheel turning faster than ``turn_min_wheel_speed`` rad/s), the speed below
@@ -502,6 +550,24 @@ class CapacityController(RobotController):
         # forward, backward per wheel), so it is computed once per pattern met.
         self._polygons: dict[tuple[int, ...], FloatArray] = {}
         self._faulty_robots: dict[tuple[int, tuple[tuple[int, float], ...]], _FaultyRobot] = {}
+
+    def acted_faults(self) -> tuple[DiagnosedFault, ...]:
+        """The plan's diagnosed faults that change this controller's step under :attr:`fault_rule`.
+
+        ``"gated"`` acts only where sharing was measured not to hurt: two robots, and a brake
+        that gives nothing (level 0). With three robots the healthy robots' own PD terms
+        already correct the pose, so a take-over double counts; a brake stuck at a level still
+        brakes, so the failed robot still makes much of its force and sharing all of its
+        moment over-corrects. Every other diagnosed fault runs as undiagnosed (the compiled
+        step included, so the results are those of the undiagnosed run).
+        """
+        if self.fault_rule == "none":
+            return ()
+        if self.fault_rule == "gated":
+            if self.plan.n_robots != 2:
+                return ()
+            return tuple(f for f in self.plan.faults if f.level == 0.0)
+        return self.plan.faults
 
     def _levels(self, robot: int, t: float) -> dict[int, float]:
         """The stuck levels of ``robot``'s diagnosed failed brakes in force at ``t``, by wheel."""
@@ -532,10 +598,10 @@ class CapacityController(RobotController):
         forces_o = _object_frame(est.heading, forces)
         r_re = self.plan.r_re
         comp = _signed_compensation(r_re, velocities, forces_o, self.plan.v_eps)
-        faulty = sorted({f.robot for f in self.plan.faults if obs.t >= f.at})
+        faulty = sorted({f.robot for f in self.acted_faults() if obs.t >= f.at})
         if faulty:  # only while a declared fault is in force: the checked entry point is fine
             rule = self.fault_rule
-            if rule in ("share", "steer-share"):
+            if rule in ("share", "gated", "steer-share"):
                 comp = comp + fault_compensation(r_re, velocities, forces_o, faulty, v_eps=self.plan.v_eps)
             elif rule == "steer-residual":
                 comp = comp + self._residual_compensation(est, velocities, forces_o, comp, faulty, obs.t)
