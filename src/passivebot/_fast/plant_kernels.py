@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from passivebot._fast import jit
 
-__all__ = ["odometry_step", "step_energies", "step_matrices"]
+__all__ = ["odometry_step", "step_energies", "step_matrices", "step_matrices_into"]
 
 FloatArray = NDArray[np.float64]
 
@@ -72,12 +72,56 @@ def step_matrices(
         ``M v + h (Q_h - c(q, v))``.
     """
     n = attachments.shape[0]
+    N = n + 3
+    M = np.empty((N, N))
+    A = np.empty((N, N))
+    W = np.empty((n * wheel_jacobians.shape[1], N))
+    Qh = np.empty(N)
+    rhs = np.empty(N)
+    step_matrices_into(q, v, attachments, body_inertia, wheel_jacobians, object_mass, object_inertia, handles,
+                       forces, rolling, joint_damping, dt, damped, M, A, W, Qh, rhs, np.empty(N + 9 * n + 24))
+    return M, A, W, Qh, rhs
+
+
+@jit
+def step_matrices_into(
+    q: FloatArray,
+    v: FloatArray,
+    attachments: FloatArray,
+    body_inertia: FloatArray,
+    wheel_jacobians: FloatArray,
+    object_mass: float,
+    object_inertia: float,
+    handles: FloatArray,
+    forces: FloatArray,
+    rolling: FloatArray,
+    joint_damping: FloatArray,
+    dt: float,
+    damped: bool,
+    M: FloatArray,
+    A: FloatArray,
+    W: FloatArray,
+    Qh: FloatArray,
+    rhs: FloatArray,
+    scratch: FloatArray,
+) -> None:
+    """:func:`step_matrices` written into caller buffers (no allocation; same operations, same order).
+
+    ``M``, ``A`` (N, N), ``W`` (n k, N), ``Qh``, ``rhs`` (N,) are overwritten; ``scratch`` is a
+    float array of at least ``N + 9 n + 24`` elements (``c(q, v)``, the blocks ``b_k`` of
+    ``B_k``, and two 3 x 4 temporaries).
+    """
+    n = attachments.shape[0]
     kw = wheel_jacobians.shape[1]
     N = n + 3
     theta, thd = q[2], v[2]
+    c = scratch[:N]
+    b = scratch[N : N + 9 * n].reshape((n, 3, 3))
+    Bk = scratch[N + 9 * n : N + 9 * n + 12].reshape((3, 4))
+    IB = scratch[N + 9 * n + 12 : N + 9 * n + 24].reshape((3, 4))
     # B_k (3, N) has non-zeros in columns 0, 1, 2 (rows 0-1) and 3 + k (row 2): keep its
     # 3 x 3 block b[k] over columns (0, 1, 2); column 3 + k of row 2 is 1.
-    b = np.zeros((n, 3, 3))
+    b[:] = 0.0
     for k in range(n):
         psi = q[3 + k]
         cp, sp = math.cos(psi), math.sin(psi)
@@ -85,22 +129,21 @@ def step_matrices(
         jx, jy = -attachments[k, 1], attachments[k, 0]
         b[k, 0, 0], b[k, 0, 1], b[k, 0, 2] = cp, sp, cb * jx - sb * jy
         b[k, 1, 0], b[k, 1, 1], b[k, 1, 2] = -sp, cp, sb * jx + cb * jy
-    M = np.zeros((N, N))
+    M[:, :] = 0.0
     M[0, 0] += object_mass
     M[1, 1] += object_mass
     M[2, 2] += object_inertia
-    c = np.zeros(N)
-    W = np.zeros((n * kw, N))
+    c[:] = 0.0
+    W[:, :] = 0.0
     for k in range(n):
         I = body_inertia[k]
         # Full rows of B_k as 4 columns: (0, 1, 2, 3 + k).
-        Bk = np.zeros((3, 4))
+        Bk[:, :] = 0.0
         for r in range(2):
             for j in range(3):
                 Bk[r, j] = b[k, r, j]
         Bk[2, 3] = 1.0
         cols = (0, 1, 2, 3 + k)
-        IB = np.zeros((3, 4))
         for r in range(3):
             for j in range(4):
                 acc = 0.0
@@ -134,7 +177,7 @@ def step_matrices(
         g2 = I[2, 0] * x1[0] + I[2, 1] * x1[1] + I[2, 2] * x1[2] + (nu0 * p1 - nu1 * p0)
         for j in range(4):
             c[cols[j]] += Bk[0, j] * g0 + Bk[1, j] * g1 + Bk[2, j] * g2
-    A = M.copy()
+    A[:, :] = M
     if damped:
         for i in range(N):
             for j in range(N):
@@ -142,7 +185,7 @@ def step_matrices(
                 for r in range(n * kw):
                     acc += W[r, i] * rolling[r] * W[r, j]
                 A[i, j] += dt * (acc + joint_damping[i, j])
-    Qh = np.zeros(N)
+    Qh[:] = 0.0
     ct, st = math.cos(theta), math.sin(theta)
     for h in range(handles.shape[0]):
         rx = ct * handles[h, 0] - st * handles[h, 1]
@@ -150,13 +193,11 @@ def step_matrices(
         Qh[0] += forces[h, 0]
         Qh[1] += forces[h, 1]
         Qh[2] += rx * forces[h, 1] - ry * forces[h, 0]
-    rhs = np.zeros(N)
     for i in range(N):
         acc = 0.0
         for j in range(N):
             acc += M[i, j] * v[j]
         rhs[i] = acc + dt * (Qh[i] - c[i])
-    return M, A, W, Qh, rhs
 
 
 @jit

@@ -18,12 +18,16 @@ the scheme): human work ``h Q_h . v+``, brake dissipation ``-lambda . W v+`` (>=
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from passivebot._fast import ENABLED as FAST
+from passivebot._fast import entry_point
+from passivebot._fast.brake_kernels import OK, velocity_step_kernel, work_sizes
 from passivebot._fast.plant_kernels import step_energies, step_matrices
 from passivebot.plant.brake_qp import solve_brake_impulses, spd_solve
 from passivebot.plant.model import PlantModel
@@ -124,6 +128,85 @@ def velocity_step(
     dt : float
         Step ``h``, s.
     """
+    if FAST:
+        out = _compiled_step(model, q, v, levels, human_forces, dt)
+        if out is not None:
+            return out
+    return reference_step(model, q, v, levels, human_forces, dt)
+
+
+_KERNEL = entry_point(velocity_step_kernel)
+_F64 = np.dtype(np.float64)
+# Per model: its constants in the kernel's types, and the workspace sizes.
+_CONSTANTS: weakref.WeakKeyDictionary[PlantModel, tuple[Any, ...]] = weakref.WeakKeyDictionary()
+
+
+def _constants(model: PlantModel) -> tuple[Any, ...]:
+    c = _CONSTANTS.get(model)
+    if c is None:
+        def f64(a: Any, ndim: int) -> FloatArray:
+            out = np.ascontiguousarray(a, dtype=float)
+            if out.ndim != ndim:
+                raise ValueError(f"model constant of shape {out.shape}: expected {ndim} dimensions")
+            return out
+
+        c = _CONSTANTS[model] = (
+            f64(model.s, 2), f64(model.body_inertia, 3), f64(model.wheel_jacobians, 3), float(model.object_mass),
+            float(model.object_inertia), f64(model.handles, 2), f64(model.rolling, 1), f64(model.joint_damping, 2),
+            f64(model.joint, 1), bool(model.has_damping), work_sizes(model.n, model.k),
+        )
+    return c
+
+
+def _compiled_step(
+    model: PlantModel, q: FloatArray, v: FloatArray, levels: FloatArray, human_forces: FloatArray, dt: float
+) -> StepOutput | None:
+    """:func:`velocity_step` by :func:`passivebot._fast.brake_kernels.velocity_step_kernel`; None: use the reference.
+
+    The kernel is called without numba's type dispatch, so the arguments are checked here to be
+    exactly of its signature (float64, right number of dimensions, plain ndarrays).
+    """
+    s, inertia, jac, mass, yaw, handles, rolling, damping, joint, damped, (nf, ni) = _constants(model)
+    f = human_forces
+    if not (type(f) is np.ndarray and f.dtype == _F64):
+        f = np.asarray(human_forces, dtype=float)
+    lv = levels.reshape(-1)
+    N, m = model.N, model.n * model.k
+    if not (type(q) is np.ndarray and type(v) is np.ndarray and type(lv) is np.ndarray and q.dtype == _F64
+            and v.dtype == _F64 and lv.dtype == _F64 and q.shape == (N,) and v.shape == (N,) and lv.shape == (m,)
+            and f.shape == handles.shape):
+        return None
+    vp, vf, lam, ws, en = np.empty(N), np.empty(N), np.empty(m), np.empty(m), np.empty(6)
+    stick = np.empty(m, dtype=bool)
+    status = _KERNEL(q, v, lv, f, float(dt), s, inertia, jac, mass, yaw, handles, rolling, damping, joint, damped,
+                     vp, vf, lam, ws, stick, en, np.empty(nf), np.empty(ni, dtype=np.int64))
+    if status != OK:
+        return None  # the reference solves this step (and raises if A is not positive definite)
+    e = en.tolist()
+    return StepOutput(
+        velocity=vp,
+        free_velocity=vf,
+        impulses=lam,
+        wheel_speeds=ws,
+        sticking=stick,
+        metric_energy_free=e[0],
+        metric_energy_post=e[1],
+        human_work=e[2],
+        brake_dissipation=e[3],
+        rolling_dissipation=e[4],
+        joint_dissipation=e[5],
+    )
+
+
+def reference_step(
+    model: PlantModel,
+    q: FloatArray,
+    v: FloatArray,
+    levels: FloatArray,
+    human_forces: FloatArray,
+    dt: float,
+) -> StepOutput:
+    """:func:`velocity_step` by numpy, LAPACK and daqp (the reference; also the compiled step's fallback)."""
     if FAST:
         # The same matrices in one compiled pass (agrees with the numpy form to rounding).
         M, A, W, Qh, rhs0 = step_matrices(

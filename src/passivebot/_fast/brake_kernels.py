@@ -1,0 +1,621 @@
+"""The whole velocity step of the plant in one compiled call (see :mod:`passivebot.plant.stepper`).
+
+:func:`velocity_step_kernel` does what :func:`passivebot.plant.stepper.velocity_step` does with
+numpy, scipy's LAPACK and daqp: the step matrices (:func:`~passivebot._fast.plant_kernels.step_matrices_into`),
+the free velocity and ``A^-1 W^T`` by one Cholesky solve (``dposv``), the brake QP (D) of
+:mod:`passivebot.plant.brake_qp` on ``H + 1e-9 max diag(H) I``, the exact recomputation of ``v+``
+for the partition it finds (the ``A``-orthogonal projection ``_project_stuck``: pivoted
+Cholesky ``dpstrf`` with the rank cut 1e-12 of the largest diagonal, ``dpotrs``, the 1e-14 noise
+cut) and the energies (:func:`~passivebot._fast.plant_kernels.step_energies`).
+
+Why hand-written: daqp and LAPACK cannot be called from numba, and at n = 2 the Python around
+them (two dozen numpy calls, the daqp and LAPACK wrappers) costs 30 times the arithmetic.
+
+The QP solver mirrors daqp. daqp is a dual active-set method (Goldfarb and Idnani's, on the
+least-distance form of the QP) that stops as soon as no bound is violated by more than its
+primal tolerance ``1e-6`` (in impulse units, N m s): the partition the reference reads from it
+is therefore *not* always the exact KKT partition of the regularised QP (on a stick-slip run
+at n = 2, in about 0.3 % of the steps a stuck wheel needs up to 1e-6 more impulse than its
+bound). An exact solver would change those steps by more than rounding, so :func:`box_qp`
+follows daqp's own path: from the unconstrained minimiser, add the bound with the largest
+*normalised* violation ``s_j (|x_j| - b_j)``, ``s_j = (H^-1)_jj^-1/2`` (daqp's row
+normalisation), among those violated by more than ``1e-6``; compute the constrained stationary
+point of the working set; drop the blocking bound of a wrong-signed multiplier by daqp's ratio
+test; stop when no bound qualifies. Its tolerances and guards are daqp's defaults (dual
+tolerance 1e-12, progress 1e-14 over 10 iterations, 1000 iterations). Where daqp would do
+something this mirror does not (a cycling repair, a singular working set, an iteration limit,
+a Hessian that is not numerically positive definite) :func:`box_qp` returns a non-zero status
+and the caller solves the step by the daqp reference instead. The arithmetic is that of the
+x-space (a Cholesky factor of the free block), not daqp's least-distance form, so the impulses
+of stuck wheels (daqp's ``x``, not polished by the reference) agree with daqp's to the
+conditioning of the regularised QP (about 1e-7 relative); the partition, ``v+``, the wheel
+speeds and the energies agree to rounding.
+
+Buffers: :func:`work_sizes` gives the float and integer workspace sizes for ``n`` robots with
+``k`` wheels; the kernels write only into the buffers they are given and allocate nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from passivebot._fast import jit, jit_typed
+from passivebot._fast.plant_kernels import step_energies, step_matrices_into
+
+__all__ = [
+    "FALLBACK",
+    "NOT_POSITIVE_DEFINITE",
+    "OK",
+    "box_qp",
+    "cholesky",
+    "cholesky_solve",
+    "pivoted_cholesky",
+    "project_stuck",
+    "velocity_step_kernel",
+    "work_sizes",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: Status: the step is done, every output buffer is written.
+OK = 0
+#: Status: the brake QP needs the daqp reference (outputs not written).
+FALLBACK = 1
+#: Status: the step metric ``A`` is not positive definite (the reference raises LinAlgError).
+NOT_POSITIVE_DEFINITE = 2
+
+# brake_qp's constants (tests/test_fast_plant.py checks they are equal).
+REGULARISATION = 1e-9
+RANK_CUT = 1e-12
+NOISE = 1e-14
+# daqp's default settings, and its test for a diagonal Hessian (off-diagonals within 1e-12).
+PRIMAL_TOL = 1e-6
+DUAL_TOL = 1e-12
+PROGRESS_TOL = 1e-14
+CYCLE_TOL = 10
+ITER_LIMIT = 1000
+DIAGONAL_TOL = 1e-12
+# A bound violated by PRIMAL_TOL within this relative margin is left to daqp (its rounding decides).
+AMBIGUOUS = 1e-3
+
+
+@jit
+def work_sizes(n: int, kw: int) -> tuple[int, int]:
+    """Float and integer workspace lengths of :func:`velocity_step_kernel` for ``n`` robots, ``kw`` wheels."""
+    N = n + 3
+    m = n * kw
+    nf = 4 * N * N + 2 * m * N + (N + 9 * n + 24) + 3 * N + 5 * m * m + 12 * m
+    return nf, 5 * m
+
+
+@jit
+def cholesky(A: FloatArray, L: FloatArray, n: int) -> bool:
+    """Cholesky factor ``A[:n, :n] = L L^T`` (lower; reads the lower triangle of ``A``).
+
+    Column by column (``dpotf2``'s order of operations). False if a pivot is not positive
+    (or not finite): ``A`` is not numerically positive definite, ``L`` is then garbage.
+    """
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:  # also catches NaN
+            return False
+        d = math.sqrt(d)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+    return True
+
+
+@jit
+def cholesky_solve(L: FloatArray, n: int, x: FloatArray) -> None:
+    """Overwrite ``x[:n]`` by ``(L L^T)^-1 x[:n]`` (forward, then back substitution; ``dpotrs``)."""
+    for i in range(n):
+        s = x[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+
+
+@jit
+def box_qp(
+    H: FloatArray,
+    f: FloatArray,
+    b: FloatArray,
+    m: int,
+    weight: float,
+    x: FloatArray,
+    side: Any,
+    work: FloatArray,
+    iwork: Any,
+) -> tuple[int, int]:
+    """daqp's solution of ``min ½ x^T Hr x + f^T x, -b <= x <= b``, ``Hr = H + weight max diag(H) I``.
+
+    The dual active-set method of the module docstring (brake_qp's problem (D)), on the leading
+    ``m`` entries: ``H`` (m, m) symmetric, ``b > 0``.
+
+    Parameters
+    ----------
+    H : ndarray, shape (>= m, >= m)
+    f, b : ndarray, shape (>= m,)
+    m : int
+    weight : float
+        Relative regularisation (brake_qp's ``REGULARISATION``).
+    x : ndarray, shape (>= m,)
+        Output: the solution.
+    side : ndarray of int64, shape (>= m,)
+        Output: the partition, 0 free (a stuck wheel), +1 at the upper bound, -1 at the lower.
+    work : ndarray, float, length >= 3 m² + 6 m
+    iwork : ndarray of int64, length >= 2 m
+
+    Returns
+    -------
+    status : int
+        :data:`OK`, or :data:`FALLBACK` where daqp would leave this path (its outputs are then
+        meaningless).
+    iterations : int
+        daqp's iteration count for the same path (its ``info["iterations"]``).
+    """
+    Hr = work[: m * m].reshape((m, m))
+    L = work[m * m : 2 * m * m].reshape((m, m))
+    K = work[2 * m * m : 3 * m * m].reshape((m, m))
+    o = 3 * m * m
+    s = work[o : o + m]
+    lam = work[o + m : o + 2 * m]
+    lam_star = work[o + 2 * m : o + 3 * m]
+    rhs = work[o + 3 * m : o + 4 * m]
+    WS = iwork[:m]
+    free = iwork[m : 2 * m]
+    # Hr exactly as brake_qp forms it: weight * max diag added to the diagonal.
+    dmax = H[0, 0]
+    for i in range(1, m):
+        if H[i, i] > dmax:
+            dmax = H[i, i]
+    delta = weight * dmax
+    diagonal = True
+    for i in range(m):
+        for j in range(m):
+            Hr[i, j] = H[i, j]
+        Hr[i, i] += delta
+    for i in range(m):
+        for j in range(i + 1, m):
+            if Hr[i, j] > DIAGONAL_TOL or Hr[i, j] < -DIAGONAL_TOL:
+                diagonal = False
+    if diagonal:  # daqp then uses the diagonal only
+        for i in range(m):
+            for j in range(m):
+                if i != j:
+                    Hr[i, j] = 0.0
+    if not cholesky(Hr, L, m):
+        return FALLBACK, 0
+    # daqp's constraint scaling: s_j = 1 / ||row j of R^-1|| = (Hr^-1)_jj^-1/2, with
+    # (Hr^-1)_jj = ||L^-1 e_j||² (column j of L^-1 by forward substitution from row j).
+    for j in range(m):
+        acc = 0.0
+        for i in range(j, m):
+            t = 1.0 if i == j else 0.0
+            for k in range(j, i):
+                t -= L[i, k] * rhs[k]
+            rhs[i] = t / L[i, i]
+            acc += rhs[i] * rhs[i]
+        s[j] = 1.0 / math.sqrt(acc)
+    for i in range(m):
+        side[i] = 0
+    n_active = 0
+    best = -math.inf
+    cycles = 0
+    for it in range(1, ITER_LIMIT):
+        # Constrained stationary point of the working set: x_W at its bounds, x_F from Hr_FF.
+        nf = 0
+        for i in range(m):
+            if side[i] == 0:
+                free[nf] = i
+                nf += 1
+            else:
+                x[i] = side[i] * b[i]
+        for a in range(nf):
+            i = free[a]
+            acc = f[i]
+            for j in range(m):
+                if side[j] != 0:
+                    acc += Hr[i, j] * x[j]
+            rhs[a] = -acc
+            for c in range(a + 1):
+                K[a, c] = Hr[i, free[c]]
+        if not cholesky(K, L, nf):
+            return FALLBACK, it
+        cholesky_solve(L, nf, rhs)
+        for a in range(nf):
+            x[free[a]] = rhs[a]
+        # Multipliers in daqp's (normalised) units: lambda_i = -g_i / s_i, >= 0 at an upper
+        # bound, <= 0 at a lower one.
+        for p in range(n_active):
+            i = WS[p]
+            g = f[i]
+            for j in range(m):
+                g += Hr[i, j] * x[j]
+            lam_star[p] = -g / s[i]
+        # Blocking bound: daqp's ratio test on the wrong-signed multipliers.
+        rm = -1
+        alpha = math.inf
+        for p in range(n_active):
+            if side[WS[p]] < 0:
+                if lam_star[p] < DUAL_TOL:
+                    continue
+            elif lam_star[p] > -DUAL_TOL:
+                continue
+            cand = -lam[p] / (lam_star[p] - lam[p])
+            if cand < alpha:
+                alpha = cand
+                rm = p
+        if rm >= 0:
+            for p in range(n_active):
+                lam[p] += alpha * (lam_star[p] - lam[p])
+            side[WS[rm]] = 0
+            n_active -= 1
+            for p in range(rm, n_active):
+                WS[p] = WS[p + 1]
+                lam[p] = lam[p + 1]
+            continue
+        # Dual feasible: the objective (daqp's fval less a constant) for its progress guard.
+        fval = 0.0
+        for i in range(m):
+            acc = 0.0
+            for j in range(m):
+                acc += Hr[i, j] * x[j]
+            fval += x[i] * (acc + 2.0 * f[i])
+        # The most violated bound (normalised), among those violated by more than PRIMAL_TOL.
+        add = -1
+        upper = False
+        min_val = 0.0
+        accepted = False
+        for j in range(m):
+            if side[j] != 0:
+                continue
+            viol = abs(x[j]) - b[j]
+            if abs(viol - PRIMAL_TOL) <= AMBIGUOUS * PRIMAL_TOL:
+                return FALLBACK, it  # daqp's rounding decides this bound: let daqp decide
+            if viol > 0.0:
+                accepted = True
+            slack = b[j] - x[j]
+            cand = s[j] * slack
+            if cand < min_val and slack < -PRIMAL_TOL:
+                add, upper, min_val = j, True, cand
+            else:
+                slack = x[j] + b[j]
+                cand = s[j] * slack
+                if cand < min_val and slack < -PRIMAL_TOL:
+                    add, upper, min_val = j, False, cand
+        if add < 0:
+            # Optimal by daqp's test. A bound violated within the tolerance makes the answer
+            # depend on daqp's exact path (which this mirror follows, but not to its rounding).
+            return (FALLBACK if accepted else OK), it
+        for p in range(n_active):
+            lam[p] = lam_star[p]
+        WS[n_active] = add
+        lam[n_active] = 1.0 if upper else -1.0
+        side[add] = 1 if upper else -1
+        n_active += 1
+        if fval - best < PROGRESS_TOL:
+            cycles += 1
+            if cycles > CYCLE_TOL:
+                return FALLBACK, it  # daqp would reorder and refactorise here
+        else:
+            best = fval
+            cycles = 0
+    return FALLBACK, ITER_LIMIT
+
+
+@jit
+def pivoted_cholesky(C: FloatArray, r: int, tol: float, piv: Any, dots: FloatArray) -> int:
+    """LAPACK ``dpstf2`` (lower): ``P^T C P = L L^T`` with complete pivoting; returns the rank.
+
+    Overwrites the lower triangle of ``C[:r, :r]`` with ``L`` (its leading ``rank`` columns are
+    valid) and ``piv[:r]`` with the 0-based permutation. The pivot is the largest remaining
+    diagonal (the first of equals); the factorisation stops, before step ``j >= 1``, when that
+    pivot is ``<= tol`` (or NaN), and the rank is then ``j``. Step 0 only checks that the largest
+    diagonal is positive (else rank 0), as ``dpstf2`` does. ``dots`` holds ``2 r`` floats.
+    """
+    for i in range(r):
+        piv[i] = i
+    pvt = 0
+    ajj = C[0, 0]
+    for i in range(1, r):
+        if C[i, i] > ajj:
+            pvt = i
+            ajj = C[i, i]
+    if not ajj > 0.0:
+        return 0
+    for i in range(r):
+        dots[i] = 0.0
+    for j in range(r):
+        # Running sums of squares and the remaining diagonal (the candidate pivots).
+        for i in range(j, r):
+            if j > 0:
+                dots[i] += C[i, j - 1] * C[i, j - 1]
+            dots[r + i] = C[i, i] - dots[i]
+        if j > 0:
+            pvt = j
+            ajj = dots[r + j]
+            for i in range(j + 1, r):
+                if dots[r + i] > ajj:
+                    pvt = i
+                    ajj = dots[r + i]
+            if ajj <= tol or ajj != ajj:
+                C[j, j] = ajj
+                return j
+        if j != pvt:
+            C[pvt, pvt] = C[j, j]
+            for k in range(j):
+                C[j, k], C[pvt, k] = C[pvt, k], C[j, k]
+            for i in range(pvt + 1, r):
+                C[i, j], C[i, pvt] = C[i, pvt], C[i, j]
+            for i in range(j + 1, pvt):
+                C[i, j], C[pvt, i] = C[pvt, i], C[i, j]
+            dots[j], dots[pvt] = dots[pvt], dots[j]
+            piv[j], piv[pvt] = piv[pvt], piv[j]
+        ajj = math.sqrt(ajj)
+        C[j, j] = ajj
+        inv = 1.0 / ajj
+        for i in range(j + 1, r):
+            acc = C[i, j]
+            for k in range(j):
+                acc -= C[i, k] * C[j, k]
+            C[i, j] = acc * inv
+    return r
+
+
+@jit
+def project_stuck(
+    H: FloatArray,
+    W: FloatArray,
+    X: FloatArray,
+    on: Any,
+    rows: Any,
+    r: int,
+    v: FloatArray,
+    work: FloatArray,
+    iwork: Any,
+) -> None:
+    """brake_qp's ``_project_stuck``: ``v`` (N,) becomes its ``A``-orthogonal projection on ``{W_S u = 0}``.
+
+    The stuck wheels are ``S = on[rows[:r]]``: ``rows`` index ``H`` (the QP's Hessian
+    ``W_a A^-1 W_a^T`` over the applied brakes, symmetrised, unregularised), ``on`` maps them
+    to the rows of ``W`` (m, N) and the columns of ``X = A^-1 W^T`` (N, m). As the reference:
+    pivoted Cholesky of ``H_SS`` (:func:`pivoted_cholesky`, rank cut ``1e-12 max diag(H_SS)``);
+    rank 0 leaves ``v``; full rank ``N`` gives 0; otherwise ``v - X_P y`` with ``L L^T y = W_P v``
+    on the pivoted independent rows ``P``; then components ``<= 1e-14 max |v|`` are set to 0.
+    ``work`` holds ``r² + 3 r + N`` floats, ``iwork`` ``r`` integers.
+    """
+    N = v.shape[0]
+    C = work[: r * r].reshape((r, r))
+    dots = work[r * r : r * r + 2 * r]
+    y = work[r * r + 2 * r : r * r + 3 * r]
+    out = work[r * r + 3 * r : r * r + 3 * r + N]
+    dmax = H[rows[0], rows[0]]
+    for a in range(r):
+        for c in range(r):
+            C[a, c] = H[rows[a], rows[c]]
+        if C[a, a] > dmax:
+            dmax = C[a, a]
+    rank = pivoted_cholesky(C, r, RANK_CUT * dmax, iwork, dots)
+    if rank == 0:
+        return
+    if rank == N:
+        for i in range(N):
+            v[i] = 0.0
+        return
+    for a in range(rank):
+        i = on[rows[iwork[a]]]
+        acc = 0.0
+        for j in range(N):
+            acc += W[i, j] * v[j]
+        y[a] = acc
+    cholesky_solve(C, rank, y)
+    vmax = 0.0
+    for j in range(N):
+        acc = 0.0
+        for a in range(rank):
+            acc += X[j, on[rows[iwork[a]]]] * y[a]
+        out[j] = v[j] - acc
+        if abs(v[j]) > vmax:
+            vmax = abs(v[j])
+    # What is left of a locked direction is cancellation noise: exactly 0, as the reference.
+    cut = NOISE * vmax
+    for j in range(N):
+        v[j] = 0.0 if abs(out[j]) <= cut else out[j]
+
+
+def _signature(t: Any) -> Any:
+    f1 = t.Array(t.float64, 1, "A", readonly=True)
+    f2 = t.Array(t.float64, 2, "A", readonly=True)
+    f3 = t.Array(t.float64, 3, "A", readonly=True)
+    o1 = t.Array(t.float64, 1, "C")
+    b1 = t.Array(t.boolean, 1, "C")
+    i1 = t.Array(t.int64, 1, "C")
+    # q, v, levels, forces, dt, attachments, body_inertia, wheel_jacobians, object_mass,
+    # object_inertia, handles, rolling, joint_damping, joint, damped, out_v, out_vfree,
+    # out_impulses, out_ws, out_stick, out_energies, work, iwork
+    return t.int64(f1, f1, f1, f2, t.float64, f2, f3, f3, t.float64, t.float64, f2, f1, f2, f1, t.boolean,
+                   o1, o1, o1, o1, b1, o1, o1, i1)
+
+
+@jit_typed(_signature)
+def velocity_step_kernel(
+    q: FloatArray,
+    v: FloatArray,
+    levels: FloatArray,
+    forces: FloatArray,
+    dt: float,
+    attachments: FloatArray,
+    body_inertia: FloatArray,
+    wheel_jacobians: FloatArray,
+    object_mass: float,
+    object_inertia: float,
+    handles: FloatArray,
+    rolling: FloatArray,
+    joint_damping: FloatArray,
+    joint: FloatArray,
+    damped: bool,
+    out_v: FloatArray,
+    out_vfree: FloatArray,
+    out_impulses: FloatArray,
+    out_ws: FloatArray,
+    out_stick: Any,
+    out_energies: FloatArray,
+    work: FloatArray,
+    iwork: Any,
+) -> int:
+    """One velocity step (:func:`passivebot.plant.stepper.velocity_step`) in one compiled call.
+
+    Signature (float64 arrays of any layout for the inputs, C-contiguous writable outputs)::
+
+        velocity_step_kernel(q (N,), v (N,), levels (m,), forces (H, 2), dt,
+                             attachments (n, 2), body_inertia (n, 3, 3), wheel_jacobians (n, k, 3),
+                             object_mass, object_inertia, handles (H, 2), rolling (m,),
+                             joint_damping (N, N), joint (n,), damped: bool,
+                             out_v (N,), out_vfree (N,), out_impulses (m,), out_ws (m,),
+                             out_stick (m,) bool, out_energies (6,),
+                             work (>= work_sizes(n, k)[0],) float64,
+                             iwork (>= work_sizes(n, k)[1],) int64) -> int status
+
+    with ``N = n + 3``, ``m = n k``, ``levels`` the brake levels ``c`` (N m, flattened
+    row-major from (n, k)), the model constants those of :class:`~passivebot.plant.model.PlantModel`
+    (``s``, ``body_inertia``, ``wheel_jacobians``, ``object_mass``, ``object_inertia``,
+    ``handles``, ``rolling``, ``joint_damping``, ``joint``, ``has_damping``).
+
+    Status :data:`OK`: ``out_v`` = ``v+``, ``out_vfree`` = ``v_f``, ``out_impulses`` = ``lambda``
+    (N m s), ``out_ws`` = ``W(q) v+``, ``out_stick`` = sticking wheels, ``out_energies`` =
+    ``(½ ||v_f||²_A, ½ ||v+||²_A, human work, brake, rolling, joint dissipation)`` (J), all as
+    :class:`~passivebot.plant.stepper.StepOutput`. :data:`FALLBACK`: the brake QP left daqp's
+    usual path (module docstring); solve this step by the reference. :data:`NOT_POSITIVE_DEFINITE`:
+    ``A`` failed its Cholesky factorisation. On a non-OK status the outputs are unspecified.
+    ``work`` and ``iwork`` are scratch (nothing is kept between calls).
+    """
+    n = attachments.shape[0]
+    kw = wheel_jacobians.shape[1]
+    N = n + 3
+    m = n * kw
+    # Float workspace, in order: M, A, LA, W, X (N, m), step_matrices scratch, rhs, Qh, then
+    # the QP: H, f, bounds, x, and box_qp's / project_stuck's scratch.
+    o = 0
+    M = work[o : o + N * N].reshape((N, N))
+    o += N * N
+    A = work[o : o + N * N].reshape((N, N))
+    o += N * N
+    LA = work[o : o + N * N].reshape((N, N))
+    o += N * N
+    W = work[o : o + m * N].reshape((m, N))
+    o += m * N
+    X = work[o : o + N * m].reshape((N, m))
+    o += N * m
+    sm = work[o : o + N + 9 * n + 24]
+    o += N + 9 * n + 24
+    rhs = work[o : o + N]
+    o += N
+    Qh = work[o : o + N]
+    o += N
+    H = work[o : o + m * m].reshape((m, m))
+    o += m * m
+    f = work[o : o + m]
+    o += m
+    bnd = work[o : o + m]
+    o += m
+    x = work[o : o + m]
+    o += m
+    scratch = work[o:]
+    on = iwork[:m]
+    side = iwork[m : 2 * m]
+    rows = iwork[2 * m : 3 * m]
+    iscratch = iwork[3 * m :]
+
+    step_matrices_into(q, v, attachments, body_inertia, wheel_jacobians, object_mass, object_inertia, handles,
+                       forces, rolling, joint_damping, dt, damped, M, A, W, Qh, rhs, sm)
+    # v_f and X = A^-1 W^T from one Cholesky factor of A (the reference's dposv).
+    if not cholesky(A, LA, N):
+        return NOT_POSITIVE_DEFINITE
+    col = scratch[:N]
+    for i in range(N):
+        col[i] = rhs[i]
+    cholesky_solve(LA, N, col)
+    for i in range(N):
+        out_vfree[i] = col[i]
+    for r in range(m):
+        for i in range(N):
+            col[i] = W[r, i]
+        cholesky_solve(LA, N, col)
+        for i in range(N):
+            X[i, r] = col[i]
+    # Released brakes (b_i = 0) carry no impulse: leave them out of the QP.
+    ma = 0
+    for r in range(m):
+        out_stick[r] = False
+        out_impulses[r] = 0.0
+        b = dt * levels[r]
+        if b > 0.0:
+            on[ma] = r
+            bnd[ma] = b
+            ma += 1
+    for i in range(N):
+        out_v[i] = out_vfree[i]
+    if ma > 0:
+        # H = Wa Xa symmetrised, f = Wa v_f (over the applied brakes only).
+        for a in range(ma):
+            for c in range(ma):
+                acc = 0.0
+                for j in range(N):
+                    acc += W[on[a], j] * X[j, on[c]]
+                H[a, c] = acc
+        for a in range(ma):
+            for c in range(a + 1, ma):
+                h = 0.5 * (H[a, c] + H[c, a])
+                H[a, c] = h
+                H[c, a] = h
+            acc = 0.0
+            for j in range(N):
+                acc += W[on[a], j] * out_vfree[j]
+            f[a] = acc
+        status, _ = box_qp(H, f, bnd, ma, REGULARISATION, x, side, scratch, iscratch)
+        if status != OK:
+            return FALLBACK
+        # Slipping wheels carry exactly -b sgn(phi_dot): the side of their bound.
+        nstuck = 0
+        for i in range(N):
+            acc = 0.0
+            for a in range(ma):
+                if side[a] != 0:
+                    acc += X[i, on[a]] * (side[a] * bnd[a])
+            out_v[i] = out_vfree[i] + acc
+        for a in range(ma):
+            r = on[a]
+            if side[a] == 0:
+                out_impulses[r] = min(max(x[a], -bnd[a]), bnd[a])
+                out_stick[r] = True
+                rows[nstuck] = a
+                nstuck += 1
+            else:
+                out_impulses[r] = side[a] * bnd[a]
+        if nstuck > 0:
+            project_stuck(H, W, X, on, rows, nstuck, out_v, scratch, iscratch)
+    for r in range(m):
+        acc = 0.0
+        for j in range(N):
+            acc += W[r, j] * out_v[j]
+        out_ws[r] = acc
+    e = step_energies(A, out_vfree, out_v, Qh, out_impulses, out_ws, rolling, joint, dt, damped)
+    for i in range(6):
+        out_energies[i] = e[i]
+    return OK
