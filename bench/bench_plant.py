@@ -26,6 +26,7 @@ import daqp
 import numpy as np
 
 from passivebot.plant import REGULARISATION, Plant, PlantParams, PlantState, RobotParams
+from passivebot.plant.stepper import reference_step, velocity_step
 
 
 def _params(n: int) -> PlantParams:
@@ -115,6 +116,18 @@ def main() -> None:
                 f"     20 000 steps at n = 2 (20 s at 1 kHz): {t_step * 2e4 / 1e6:.2f} s; "
                 f"step / reference op = {t_step / t_op:.0f}"
             )
+            # The velocity step alone: as Plant.step runs it (compiled when numba is on) and by
+            # the numpy + LAPACK + daqp reference.
+            md, h = plant.model, plant.params.dt
+            vargs = [(np.asarray(s.q), np.asarray(s.v), c, f) for s, c, f in rec]
+
+            def run_vstep(fn: object, vargs: list = vargs, md: object = md, h: float = h) -> None:  # type: ignore[type-arg]
+                for q, v, c, f in vargs:
+                    fn(md, q, v, c, f, h)  # type: ignore[operator]
+
+            t_fast = _best(lambda: run_vstep(velocity_step), args.repeat) / len(rec) * 1e6
+            t_ref = _best(lambda: run_vstep(reference_step), args.repeat) / len(rec) * 1e6
+            print(f"     velocity_step: {t_fast:.1f} us (reference numpy + daqp path: {t_ref:.1f} us)")
 
 
 if __name__ == "__main__":
