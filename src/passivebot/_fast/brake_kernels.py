@@ -25,7 +25,11 @@ test; stop when no bound qualifies. Its tolerances and guards are daqp's default
 tolerance 1e-12, progress 1e-14 over 10 iterations, 1000 iterations). Where daqp would do
 something this mirror does not (a cycling repair, a singular working set, an iteration limit,
 a Hessian that is not numerically positive definite) :func:`box_qp` returns a non-zero status
-and the caller solves the step by the daqp reference instead. The arithmetic is that of the
+and the caller solves the step by the daqp reference instead; so it does where the answer
+hangs on daqp's rounding or exact path: a free bound violated within the tolerance at the end,
+or by ``1e-6 (1 ± 1e-3)`` at any step (measured: 0.2 % of the steps at n = 2, 0.3 % at n = 8,
+6 % at n = 32 on the bench's stick-slip run; with that, the same partition and the same iteration
+count as daqp on every other step). The arithmetic is that of the
 x-space (a Cholesky factor of the free block), not daqp's least-distance form, so the impulses
 of stuck wheels (daqp's ``x``, not polished by the reference) agree with daqp's to the
 conditioning of the regularised QP (about 1e-7 relative); the partition, ``v+``, the wheel
