@@ -53,12 +53,14 @@ from passivebot._fast.plant_kernels import step_energies, step_matrices_into
 __all__ = [
     "FALLBACK",
     "NOT_POSITIVE_DEFINITE",
+    "NO_GUESS",
     "OK",
     "box_qp",
     "cholesky",
     "cholesky_solve",
     "pivoted_cholesky",
     "project_stuck",
+    "velocity_step_counted",
     "velocity_step_kernel",
     "work_sizes",
 ]
@@ -77,14 +79,14 @@ REGULARISATION = 1e-9
 RANK_CUT = 1e-12
 NOISE = 1e-14
 # daqp's default settings, and its test for a diagonal Hessian (off-diagonals within 1e-12).
-PRIMAL_TOL = 1e-6
+PRIMAL_TOL = 1e-7  # relative to max b, as brake_qp.PRIMAL_TOL (daqp's default is 1e-6 absolute)
 DUAL_TOL = 1e-12
 PROGRESS_TOL = 1e-14
 CYCLE_TOL = 10
 ITER_LIMIT = 1000
 DIAGONAL_TOL = 1e-12
-# A bound violated by PRIMAL_TOL within this relative margin is left to daqp (its rounding decides).
-AMBIGUOUS = 1e-3
+#: ``guess`` entry meaning "no partition known" (any value outside -1, 0, 1 does).
+NO_GUESS = 2
 
 
 @jit
@@ -135,6 +137,59 @@ def cholesky_solve(L: FloatArray, n: int, x: FloatArray) -> None:
 
 
 @jit
+def _solve_partition(Hr: FloatArray, f: FloatArray, b: FloatArray, m: int, side: Any, x: FloatArray,
+                     K: FloatArray, L: FloatArray, rhs: FloatArray, free: Any) -> bool:
+    """Stationary point of ``½ x^T Hr x + f^T x`` with ``x_i = side_i b_i`` where ``side_i != 0``.
+
+    ``x_F`` from one Cholesky factorisation of ``Hr_FF``; False if that block is not numerically
+    positive definite (``x`` is then garbage). ``K``, ``L`` (>= m, >= m), ``rhs``, ``free`` (>= m,)
+    are scratch.
+    """
+    nf = 0
+    for i in range(m):
+        if side[i] == 0:
+            free[nf] = i
+            nf += 1
+        else:
+            x[i] = side[i] * b[i]
+    for a in range(nf):
+        i = free[a]
+        acc = f[i]
+        for j in range(m):
+            if side[j] != 0:
+                acc += Hr[i, j] * x[j]
+        rhs[a] = -acc
+        for c in range(a + 1):
+            K[a, c] = Hr[i, free[c]]
+    if not cholesky(K, L, nf):
+        return False
+    cholesky_solve(L, nf, rhs)
+    for a in range(nf):
+        x[free[a]] = rhs[a]
+    return True
+
+
+@jit
+def _scaling(Hr: FloatArray, L: FloatArray, m: int, s: FloatArray, col: FloatArray) -> bool:
+    """daqp's constraint scaling ``s_j = (Hr^-1)_jj^-1/2``; False if ``Hr`` is not positive definite.
+
+    ``(Hr^-1)_jj = ||L^-1 e_j||²`` (column j of ``L^-1`` by forward substitution from row j).
+    """
+    if not cholesky(Hr, L, m):
+        return False
+    for j in range(m):
+        acc = 0.0
+        for i in range(j, m):
+            t = 1.0 if i == j else 0.0
+            for k in range(j, i):
+                t -= L[i, k] * col[k]
+            col[i] = t / L[i, i]
+            acc += col[i] * col[i]
+        s[j] = 1.0 / math.sqrt(acc)
+    return True
+
+
+@jit
 def box_qp(
     H: FloatArray,
     f: FloatArray,
@@ -145,11 +200,16 @@ def box_qp(
     side: Any,
     work: FloatArray,
     iwork: Any,
+    warm: bool,
 ) -> tuple[int, int]:
-    """daqp's solution of ``min ½ x^T Hr x + f^T x, -b <= x <= b``, ``Hr = H + weight max diag(H) I``.
+    """The exact solution of ``min ½ x^T Hr x + f^T x, -b <= x <= b``, ``Hr = H + weight max diag(H) I``.
 
-    The dual active-set method of the module docstring (brake_qp's problem (D)), on the leading
-    ``m`` entries: ``H`` (m, m) symmetric, ``b > 0``.
+    brake_qp's problem (D) on the leading ``m`` entries (``H`` (m, m) symmetric, ``b > 0``), with
+    its tolerances: primal ``PRIMAL_TOL max b``, dual ``DUAL_TOL`` (daqp's, on its normalised
+    multipliers). With ``warm``, ``side`` on entry is a guessed partition: it is solved (one
+    Cholesky factorisation of the free block) and kept iff it satisfies the KKT conditions with
+    those tolerances; otherwise, and without ``warm``, daqp's dual active-set path from scratch
+    (module docstring).
 
     Parameters
     ----------
@@ -161,9 +221,11 @@ def box_qp(
     x : ndarray, shape (>= m,)
         Output: the solution.
     side : ndarray of int64, shape (>= m,)
-        Output: the partition, 0 free (a stuck wheel), +1 at the upper bound, -1 at the lower.
+        In (with ``warm``): the guess. Out: the partition, 0 free (a stuck wheel), +1 at the
+        upper bound, -1 at the lower.
     work : ndarray, float, length >= 3 m² + 6 m
     iwork : ndarray of int64, length >= 2 m
+    warm : bool
 
     Returns
     -------
@@ -171,7 +233,8 @@ def box_qp(
         :data:`OK`, or :data:`FALLBACK` where daqp would leave this path (its outputs are then
         meaningless).
     iterations : int
-        daqp's iteration count for the same path (its ``info["iterations"]``).
+        0 if the guess was kept; else daqp's iteration count for the same path (its
+        ``info["iterations"]``).
     """
     Hr = work[: m * m].reshape((m, m))
     L = work[m * m : 2 * m * m].reshape((m, m))
@@ -185,9 +248,13 @@ def box_qp(
     free = iwork[m : 2 * m]
     # Hr exactly as brake_qp forms it: weight * max diag added to the diagonal.
     dmax = H[0, 0]
+    bmax = b[0]
     for i in range(1, m):
         if H[i, i] > dmax:
             dmax = H[i, i]
+        if b[i] > bmax:
+            bmax = b[i]
+    tol = PRIMAL_TOL * bmax
     delta = weight * dmax
     diagonal = True
     for i in range(m):
@@ -203,19 +270,35 @@ def box_qp(
             for j in range(m):
                 if i != j:
                     Hr[i, j] = 0.0
-    if not cholesky(Hr, L, m):
+    if warm and _solve_partition(Hr, f, b, m, side, x, K, L, rhs, free):
+        # KKT with the exact path's tolerances: free entries inside the box up to tol, active
+        # ones with multipliers of the right sign up to DUAL_TOL (in daqp's normalised units,
+        # -side_i g_i / s_i >= -DUAL_TOL; s is only needed for a wrong-signed one).
+        kkt = True
+        scaled = False
+        for i in range(m):
+            if side[i] == 0:
+                if b[i] - x[i] < -tol or x[i] + b[i] < -tol:
+                    kkt = False
+                    break
+                continue
+            g = f[i]
+            for j in range(m):
+                g += Hr[i, j] * x[j]
+            mult = -side[i] * g
+            if mult >= 0.0:
+                continue
+            if not scaled:
+                if not _scaling(Hr, L, m, s, rhs):
+                    return FALLBACK, 0
+                scaled = True
+            if mult < -DUAL_TOL * s[i]:
+                kkt = False
+                break
+        if kkt:
+            return OK, 0
+    if not _scaling(Hr, L, m, s, rhs):
         return FALLBACK, 0
-    # daqp's constraint scaling: s_j = 1 / ||row j of R^-1|| = (Hr^-1)_jj^-1/2, with
-    # (Hr^-1)_jj = ||L^-1 e_j||² (column j of L^-1 by forward substitution from row j).
-    for j in range(m):
-        acc = 0.0
-        for i in range(j, m):
-            t = 1.0 if i == j else 0.0
-            for k in range(j, i):
-                t -= L[i, k] * rhs[k]
-            rhs[i] = t / L[i, i]
-            acc += rhs[i] * rhs[i]
-        s[j] = 1.0 / math.sqrt(acc)
     for i in range(m):
         side[i] = 0
     n_active = 0
@@ -223,27 +306,8 @@ def box_qp(
     cycles = 0
     for it in range(1, ITER_LIMIT):
         # Constrained stationary point of the working set: x_W at its bounds, x_F from Hr_FF.
-        nf = 0
-        for i in range(m):
-            if side[i] == 0:
-                free[nf] = i
-                nf += 1
-            else:
-                x[i] = side[i] * b[i]
-        for a in range(nf):
-            i = free[a]
-            acc = f[i]
-            for j in range(m):
-                if side[j] != 0:
-                    acc += Hr[i, j] * x[j]
-            rhs[a] = -acc
-            for c in range(a + 1):
-                K[a, c] = Hr[i, free[c]]
-        if not cholesky(K, L, nf):
+        if not _solve_partition(Hr, f, b, m, side, x, K, L, rhs, free):
             return FALLBACK, it
-        cholesky_solve(L, nf, rhs)
-        for a in range(nf):
-            x[free[a]] = rhs[a]
         # Multipliers in daqp's (normalised) units: lambda_i = -g_i / s_i, >= 0 at an upper
         # bound, <= 0 at a lower one.
         for p in range(n_active):
@@ -281,32 +345,24 @@ def box_qp(
             for j in range(m):
                 acc += Hr[i, j] * x[j]
             fval += x[i] * (acc + 2.0 * f[i])
-        # The most violated bound (normalised), among those violated by more than PRIMAL_TOL.
+        # The most violated bound (normalised), among those violated by more than tol.
         add = -1
         upper = False
         min_val = 0.0
-        accepted = False
         for j in range(m):
             if side[j] != 0:
                 continue
-            viol = abs(x[j]) - b[j]
-            if abs(viol - PRIMAL_TOL) <= AMBIGUOUS * PRIMAL_TOL:
-                return FALLBACK, it  # daqp's rounding decides this bound: let daqp decide
-            if viol > 0.0:
-                accepted = True
             slack = b[j] - x[j]
             cand = s[j] * slack
-            if cand < min_val and slack < -PRIMAL_TOL:
+            if cand < min_val and slack < -tol:
                 add, upper, min_val = j, True, cand
             else:
                 slack = x[j] + b[j]
                 cand = s[j] * slack
-                if cand < min_val and slack < -PRIMAL_TOL:
+                if cand < min_val and slack < -tol:
                     add, upper, min_val = j, False, cand
         if add < 0:
-            # Optimal by daqp's test. A bound violated within the tolerance makes the answer
-            # depend on daqp's exact path (which this mirror follows, but not to its rounding).
-            return (FALLBACK if accepted else OK), it
+            return OK, it  # optimal: no bound violated by more than tol
         for p in range(n_active):
             lam[p] = lam_star[p]
         WS[n_active] = add
@@ -443,22 +499,8 @@ def project_stuck(
         v[j] = 0.0 if abs(out[j]) <= cut else out[j]
 
 
-def _signature(t: Any) -> Any:
-    f1 = t.Array(t.float64, 1, "A", readonly=True)
-    f2 = t.Array(t.float64, 2, "A", readonly=True)
-    f3 = t.Array(t.float64, 3, "A", readonly=True)
-    o1 = t.Array(t.float64, 1, "C")
-    b1 = t.Array(t.boolean, 1, "C")
-    i1 = t.Array(t.int64, 1, "C")
-    # q, v, levels, forces, dt, attachments, body_inertia, wheel_jacobians, object_mass,
-    # object_inertia, handles, rolling, joint_damping, joint, damped, out_v, out_vfree,
-    # out_impulses, out_ws, out_stick, out_energies, work, iwork
-    return t.int64(f1, f1, f1, f2, t.float64, f2, f3, f3, t.float64, t.float64, f2, f1, f2, f1, t.boolean,
-                   o1, o1, o1, o1, b1, o1, o1, i1)
-
-
-@jit_typed(_signature)
-def velocity_step_kernel(
+@jit
+def velocity_step_counted(
     q: FloatArray,
     v: FloatArray,
     levels: FloatArray,
@@ -482,33 +524,9 @@ def velocity_step_kernel(
     out_energies: FloatArray,
     work: FloatArray,
     iwork: Any,
-) -> int:
-    """One velocity step (:func:`passivebot.plant.stepper.velocity_step`) in one compiled call.
-
-    Signature (float64 arrays of any layout for the inputs, C-contiguous writable outputs)::
-
-        velocity_step_kernel(q (N,), v (N,), levels (m,), forces (H, 2), dt,
-                             attachments (n, 2), body_inertia (n, 3, 3), wheel_jacobians (n, k, 3),
-                             object_mass, object_inertia, handles (H, 2), rolling (m,),
-                             joint_damping (N, N), joint (n,), damped: bool,
-                             out_v (N,), out_vfree (N,), out_impulses (m,), out_ws (m,),
-                             out_stick (m,) bool, out_energies (6,),
-                             work (>= work_sizes(n, k)[0],) float64,
-                             iwork (>= work_sizes(n, k)[1],) int64) -> int status
-
-    with ``N = n + 3``, ``m = n k``, ``levels`` the brake levels ``c`` (N m, flattened
-    row-major from (n, k)), the model constants those of :class:`~passivebot.plant.model.PlantModel`
-    (``s``, ``body_inertia``, ``wheel_jacobians``, ``object_mass``, ``object_inertia``,
-    ``handles``, ``rolling``, ``joint_damping``, ``joint``, ``has_damping``).
-
-    Status :data:`OK`: ``out_v`` = ``v+``, ``out_vfree`` = ``v_f``, ``out_impulses`` = ``lambda``
-    (N m s), ``out_ws`` = ``W(q) v+``, ``out_stick`` = sticking wheels, ``out_energies`` =
-    ``(½ ||v_f||²_A, ½ ||v+||²_A, human work, brake, rolling, joint dissipation)`` (J), all as
-    :class:`~passivebot.plant.stepper.StepOutput`. :data:`FALLBACK`: the brake QP left daqp's
-    usual path (module docstring); solve this step by the reference. :data:`NOT_POSITIVE_DEFINITE`:
-    ``A`` failed its Cholesky factorisation. On a non-OK status the outputs are unspecified.
-    ``work`` and ``iwork`` are scratch (nothing is kept between calls).
-    """
+    guess: Any,
+) -> tuple[int, int]:
+    """:func:`velocity_step_kernel`, also returning the brake QP's iteration count (0: the guess was kept)."""
     n = attachments.shape[0]
     kw = wheel_jacobians.shape[1]
     N = n + 3
@@ -550,7 +568,8 @@ def velocity_step_kernel(
                        forces, rolling, joint_damping, dt, damped, M, A, W, Qh, rhs, sm)
     # v_f and X = A^-1 W^T from one Cholesky factor of A (the reference's dposv).
     if not cholesky(A, LA, N):
-        return NOT_POSITIVE_DEFINITE
+        _forget(guess)
+        return NOT_POSITIVE_DEFINITE, 0
     col = scratch[:N]
     for i in range(N):
         col[i] = rhs[i]
@@ -575,6 +594,7 @@ def velocity_step_kernel(
             ma += 1
     for i in range(N):
         out_v[i] = out_vfree[i]
+    iterations = 0
     if ma > 0:
         # H = Wa Xa symmetrised, f = Wa v_f (over the applied brakes only).
         for a in range(ma):
@@ -592,9 +612,18 @@ def velocity_step_kernel(
             for j in range(N):
                 acc += W[on[a], j] * out_vfree[j]
             f[a] = acc
-        status, _ = box_qp(H, f, bnd, ma, REGULARISATION, x, side, scratch, iscratch)
+        # The guess, over the applied brakes (a wheel released since is simply left out).
+        warm = True
+        for r in range(m):
+            if guess[r] < -1 or guess[r] > 1:
+                warm = False
+        if warm:
+            for a in range(ma):
+                side[a] = guess[on[a]]
+        status, iterations = box_qp(H, f, bnd, ma, REGULARISATION, x, side, scratch, iscratch, warm)
         if status != OK:
-            return FALLBACK
+            _forget(guess)
+            return FALLBACK, iterations
         # Slipping wheels carry exactly -b sgn(phi_dot): the side of their bound.
         nstuck = 0
         for i in range(N):
@@ -615,6 +644,10 @@ def velocity_step_kernel(
         if nstuck > 0:
             project_stuck(H, W, X, on, rows, nstuck, out_v, scratch, iscratch)
     for r in range(m):
+        guess[r] = 0  # a released brake: no impulse, as a stuck wheel's that needs none
+    for a in range(ma):
+        guess[on[a]] = side[a]
+    for r in range(m):
         acc = 0.0
         for j in range(N):
             acc += W[r, j] * out_v[j]
@@ -622,4 +655,95 @@ def velocity_step_kernel(
     e = step_energies(A, out_vfree, out_v, Qh, out_impulses, out_ws, rolling, joint, dt, damped)
     for i in range(6):
         out_energies[i] = e[i]
-    return OK
+    return OK, iterations
+
+
+@jit
+def _forget(guess: Any) -> None:
+    for r in range(guess.shape[0]):
+        guess[r] = NO_GUESS
+
+
+def _signature(t: Any) -> Any:
+    f1 = t.Array(t.float64, 1, "A", readonly=True)
+    f2 = t.Array(t.float64, 2, "A", readonly=True)
+    f3 = t.Array(t.float64, 3, "A", readonly=True)
+    o1 = t.Array(t.float64, 1, "C")
+    b1 = t.Array(t.boolean, 1, "C")
+    i1 = t.Array(t.int64, 1, "C")
+    # q, v, levels, forces, dt, attachments, body_inertia, wheel_jacobians, object_mass,
+    # object_inertia, handles, rolling, joint_damping, joint, damped, out_v, out_vfree,
+    # out_impulses, out_ws, out_stick, out_energies, work, iwork, guess
+    return t.int64(f1, f1, f1, f2, t.float64, f2, f3, f3, t.float64, t.float64, f2, f1, f2, f1, t.boolean,
+                   o1, o1, o1, o1, b1, o1, o1, i1, i1)
+
+
+@jit_typed(_signature)
+def velocity_step_kernel(
+    q: FloatArray,
+    v: FloatArray,
+    levels: FloatArray,
+    forces: FloatArray,
+    dt: float,
+    attachments: FloatArray,
+    body_inertia: FloatArray,
+    wheel_jacobians: FloatArray,
+    object_mass: float,
+    object_inertia: float,
+    handles: FloatArray,
+    rolling: FloatArray,
+    joint_damping: FloatArray,
+    joint: FloatArray,
+    damped: bool,
+    out_v: FloatArray,
+    out_vfree: FloatArray,
+    out_impulses: FloatArray,
+    out_ws: FloatArray,
+    out_stick: Any,
+    out_energies: FloatArray,
+    work: FloatArray,
+    iwork: Any,
+    guess: Any,
+) -> int:
+    """One velocity step (:func:`passivebot.plant.stepper.velocity_step`) in one compiled call.
+
+    Signature (float64 arrays of any layout for the inputs, C-contiguous writable outputs)::
+
+        velocity_step_kernel(q (N,), v (N,), levels (m,), forces (H, 2), dt,
+                             attachments (n, 2), body_inertia (n, 3, 3), wheel_jacobians (n, k, 3),
+                             object_mass, object_inertia, handles (H, 2), rolling (m,),
+                             joint_damping (N, N), joint (n,), damped: bool,
+                             out_v (N,), out_vfree (N,), out_impulses (m,), out_ws (m,),
+                             out_stick (m,) bool, out_energies (6,),
+                             work (>= work_sizes(n, k)[0],) float64,
+                             iwork (>= work_sizes(n, k)[1],) int64,
+                             guess (m,) int64) -> int status
+
+    with ``N = n + 3``, ``m = n k``, ``levels`` the brake levels ``c`` (N m, flattened
+    row-major from (n, k)), the model constants those of :class:`~passivebot.plant.model.PlantModel`
+    (``s``, ``body_inertia``, ``wheel_jacobians``, ``object_mass``, ``object_inertia``,
+    ``handles``, ``rolling``, ``joint_damping``, ``joint``, ``has_damping``).
+
+    Status :data:`OK`: ``out_v`` = ``v+``, ``out_vfree`` = ``v_f``, ``out_impulses`` = ``lambda``
+    (N m s), ``out_ws`` = ``W(q) v+``, ``out_stick`` = sticking wheels, ``out_energies`` =
+    ``(½ ||v_f||²_A, ½ ||v+||²_A, human work, brake, rolling, joint dissipation)`` (J), all as
+    :class:`~passivebot.plant.stepper.StepOutput`. :data:`FALLBACK`: the brake QP left daqp's
+    usual path (module docstring); solve this step by the reference. :data:`NOT_POSITIVE_DEFINITE`:
+    ``A`` failed its Cholesky factorisation. On a non-OK status the outputs are unspecified.
+    ``work`` and ``iwork`` are scratch (nothing is kept between calls).
+
+    ``guess`` is the warm start, kept by the caller from one step to the next: on entry the
+    previous step's partition per wheel (-1 at the lower impulse bound, 0 stuck, +1 at the upper
+    bound) or :data:`NO_GUESS` anywhere in it for none (a cold start: fill it with ``NO_GUESS``
+    before the first step); on return with :data:`OK` this step's partition (0 for released
+    brakes), otherwise ``NO_GUESS`` everywhere. The guess only saves work: it is kept iff it is
+    this step's KKT partition (:func:`box_qp`), so the result is that of a cold start except
+    where the QP is degenerate (a stuck wheel exactly at its bound, within the primal
+    tolerance), and there ``v+`` differs by the tolerance's order (module docstring).
+    """
+    status, _ = velocity_step_counted(
+        q, v, levels, forces, dt, attachments, body_inertia, wheel_jacobians, object_mass, object_inertia, handles,
+        rolling, joint_damping, joint, damped, out_v, out_vfree, out_impulses, out_ws, out_stick, out_energies, work,
+        iwork, guess,
+    )
+    return status

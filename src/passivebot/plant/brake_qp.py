@@ -40,13 +40,16 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import lapack
 
-__all__ = ["REGULARISATION", "BrakeImpulses", "solve_brake_impulses", "spd_solve"]
+__all__ = ["PRIMAL_TOL", "REGULARISATION", "BrakeImpulses", "solve_brake_impulses", "spd_solve"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 #: Relative Tikhonov weight ``delta / max diag(H)`` used only to identify the active set.
 REGULARISATION = 1e-9
+#: daqp's primal feasibility tolerance, relative to the largest impulse bound ``max b``: a wheel
+#: is left stuck only if it needs at most ``b_i + PRIMAL_TOL max b`` (module docstring).
+PRIMAL_TOL = 1e-7
 # Retried once if daqp does not report optimality (e.g. cycling on a degenerate active set);
 # still only the partition depends on it, the velocity is recomputed exactly.
 _FALLBACK_REGULARISATION = 1e-6
@@ -123,10 +126,11 @@ def solve_brake_impulses(
     H = Wa @ Xa
     H = 0.5 * (H + H.T)
     f = Wa @ v_free
+    tol = PRIMAL_TOL * float(b.max())
     for weight in (REGULARISATION, _FALLBACK_REGULARISATION):
         Hr = H.copy()
         Hr.flat[:: H.shape[0] + 1] += weight * H.diagonal().max()
-        x, _, exitflag, info = daqp.solve(Hr, f, np.zeros((0, b.size)), b.copy(), -b)
+        x, _, exitflag, info = daqp.solve(Hr, f, np.zeros((0, b.size)), b.copy(), -b, primal_tol=tol)
         if exitflag == 1:
             break
     else:

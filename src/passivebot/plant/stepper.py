@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from passivebot._fast import ENABLED as FAST
 from passivebot._fast import entry_point
-from passivebot._fast.brake_kernels import OK, velocity_step_kernel, work_sizes
+from passivebot._fast.brake_kernels import NO_GUESS, OK, velocity_step_kernel, work_sizes
 from passivebot._fast.plant_kernels import step_energies, step_matrices
 from passivebot.plant.brake_qp import solve_brake_impulses, spd_solve
 from passivebot.plant.model import PlantModel
@@ -179,7 +179,8 @@ def _compiled_step(
     vp, vf, lam, ws, en = np.empty(N), np.empty(N), np.empty(m), np.empty(m), np.empty(6)
     stick = np.empty(m, dtype=bool)
     status = _KERNEL(q, v, lv, f, float(dt), s, inertia, jac, mass, yaw, handles, rolling, damping, joint, damped,
-                     vp, vf, lam, ws, stick, en, np.empty(nf), np.empty(ni, dtype=np.int64))
+                     vp, vf, lam, ws, stick, en, np.empty(nf), np.empty(ni, dtype=np.int64),
+                     np.full(m, NO_GUESS, dtype=np.int64))
     if status != OK:
         return None  # the reference solves this step (and raises if A is not positive definite)
     e = en.tolist()
