@@ -138,16 +138,16 @@ def test_a_failed_daqp_solve_is_retried_then_reported(monkeypatch: pytest.Monkey
     real = daqp.solve
     calls: list[float] = []
 
-    def flaky(H, *args):  # type: ignore[no-untyped-def]
+    def flaky(H, *args, **settings):  # type: ignore[no-untyped-def]
         calls.append(float(H[0, 0]))
         if len(calls) == 1:
             return None, None, -2, {}  # cycling
-        return real(H, *args)
+        return real(H, *args, **settings)
 
     monkeypatch.setattr(brake_qp.daqp, "solve", flaky)
     sol = solve_brake_impulses(A, W, v_free, bounds)
     assert len(calls) == 2 and calls[1] > calls[0]  # retried with a larger regularisation
     np.testing.assert_allclose(sol.velocity, ref.velocity, atol=1e-12)  # same exact velocity
-    monkeypatch.setattr(brake_qp.daqp, "solve", lambda *a: (None, None, -4, {}))
+    monkeypatch.setattr(brake_qp.daqp, "solve", lambda *a, **k: (None, None, -4, {}))
     with pytest.raises(RuntimeError, match=r"brake QP: daqp exit flag -4 \(expected 1, optimal\)"):
         solve_brake_impulses(A, W, v_free, bounds)

@@ -19,7 +19,7 @@ import os
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-__all__ = ["DISABLE_ENV", "ENABLED", "HAVE_NUMBA", "entry_point", "jit", "jit_typed"]
+__all__ = ["DISABLE_ENV", "ENABLED", "HAVE_NUMBA", "entry_point", "jit", "jit_bare", "jit_typed"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -48,20 +48,37 @@ def jit(fn: F) -> F:
     return compiled
 
 
-def jit_typed(signature: Callable[[Any], Any]) -> Callable[[F], F]:
+def jit_bare(fn: F) -> F:
+    """:func:`jit` without numba's reference counting (``_nrt=False``): for kernels on caller buffers.
+
+    Such a kernel allocates nothing (no ``np.empty``, no array expression, no whole-array copy;
+    numba refuses to compile one that does) and returns no array. What it saves: every array
+    view it makes or passes on (a slice, a row) otherwise costs an atomic increment and
+    decrement of the buffer's reference count, about 20 ns each, which at n = 2 was half of
+    the plant's velocity step. Callers may be compiled either way.
+    """
+    if not ENABLED:
+        fn.py_func = fn  # type: ignore[attr-defined]
+        return fn
+    compiled: Any = _numba.njit(cache=True, nogil=True, _nrt=False)(fn)
+    return compiled
+
+
+def jit_typed(signature: Callable[[Any], Any], *, nrt: bool = True) -> Callable[[F], F]:
     """Like :func:`jit`, for the one signature ``signature(numba.types)``, compiled when decorated.
 
     Arguments that do not convert to it (another dtype, number of dimensions) raise
     ``TypeError`` instead of compiling another version; a writable or contiguous array converts
     to a read-only or any-layout parameter, so one compiled version (one cache entry, one
-    first-call cost) serves every caller. Without numba, ``fn`` unchanged.
+    first-call cost) serves every caller. ``nrt=False``: as :func:`jit_bare`. Without numba,
+    ``fn`` unchanged.
     """
 
     def decorate(fn: F) -> F:
         if not ENABLED:
             fn.py_func = fn  # type: ignore[attr-defined]
             return fn
-        compiled: Any = _numba.njit([signature(_numba.types)], cache=True, nogil=True)(fn)
+        compiled: Any = _numba.njit([signature(_numba.types)], cache=True, nogil=True, _nrt=nrt)(fn)
         return compiled
 
     return decorate
@@ -80,3 +97,53 @@ def entry_point(fn: F) -> F:
         return fn.overloads[fn.signatures[0]].entry_point  # type: ignore[attr-defined]
     except (AttributeError, IndexError, KeyError, TypeError):
         return fn
+
+
+
+def view2d(a: Any, offset: int, rows: int, cols: int) -> Any:
+    """``a[offset : offset + rows * cols].reshape((rows, cols))`` for a C-contiguous 1-d ``a``.
+
+    Compiled, a plain view (no call into numba's ``reshape`` helper, about 30 ns, no reference
+    count: the view does not keep ``a`` alive, the caller does) without bounds checks: the caller
+    guarantees ``0 <= offset`` and ``offset + rows * cols <= a.size``.
+    """
+    return a[offset : offset + rows * cols].reshape((rows, cols))
+
+
+if ENABLED:
+    from numba.core import types as _types
+    from numba.core.imputils import impl_ret_untracked as _untracked
+    from numba.extending import intrinsic as _intrinsic
+    from numba.extending import overload as _overload
+    from numba.np.arrayobj import make_array as _make_array
+    from numba.np.arrayobj import populate_array as _populate_array
+
+    @_intrinsic
+    def _view2d(typingctx: Any, a: Any, offset: Any, rows: Any, cols: Any) -> Any:
+        ret = _types.Array(a.dtype, 2, "C")
+
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            src = _make_array(sig.args[0])(context, builder, value=args[0])
+            out = _make_array(ret)(context, builder)
+            off, r, c = (context.cast(builder, v, t, _types.intp) for v, t in zip(args[1:], sig.args[1:], strict=True))
+            itemsize = context.get_constant(_types.intp, context.get_abi_sizeof(context.get_data_type(a.dtype)))
+            _populate_array(out, data=builder.gep(src.data, [off]), shape=[r, c],
+                            strides=[builder.mul(c, itemsize), itemsize], itemsize=itemsize,
+                            meminfo=None, parent=None)
+            return _untracked(context, builder, ret, out._getvalue())
+
+        return ret(a, offset, rows, cols), codegen
+
+    # The wrapper returns an array, which numba allows only with reference counting on (the view
+    # itself is untracked, so callers compiled without it are served all the same).
+    _options: Any = {"nogil": True, "_nrt": True}
+
+    @_overload(view2d, jit_options=_options)
+    def _view2d_overload(a: Any, offset: Any, rows: Any, cols: Any) -> Any:
+        if not (isinstance(a, _types.Array) and a.ndim == 1 and a.layout == "C"):
+            return None
+
+        def impl(a: Any, offset: Any, rows: Any, cols: Any) -> Any:  # the overload's own signature
+            return _view2d(a, offset, rows, cols)  # type: ignore[call-arg]
+
+        return impl

@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from passivebot._fast import jit, jit_typed
+from passivebot._fast import jit_bare, jit_typed, view2d
 from passivebot._fast.plant_kernels import step_energies, step_matrices_into
 
 __all__ = [
@@ -89,7 +89,7 @@ DIAGONAL_TOL = 1e-12
 NO_GUESS = 2
 
 
-@jit
+@jit_bare
 def work_sizes(n: int, kw: int) -> tuple[int, int]:
     """Float and integer workspace lengths of :func:`velocity_step_kernel` for ``n`` robots, ``kw`` wheels."""
     N = n + 3
@@ -98,7 +98,7 @@ def work_sizes(n: int, kw: int) -> tuple[int, int]:
     return nf, 5 * m
 
 
-@jit
+@jit_bare
 def cholesky(A: FloatArray, L: FloatArray, n: int) -> bool:
     """Cholesky factor ``A[:n, :n] = L L^T`` (lower; reads the lower triangle of ``A``).
 
@@ -121,7 +121,7 @@ def cholesky(A: FloatArray, L: FloatArray, n: int) -> bool:
     return True
 
 
-@jit
+@jit_bare
 def cholesky_solve(L: FloatArray, n: int, x: FloatArray) -> None:
     """Overwrite ``x[:n]`` by ``(L L^T)^-1 x[:n]`` (forward, then back substitution; ``dpotrs``)."""
     for i in range(n):
@@ -136,7 +136,7 @@ def cholesky_solve(L: FloatArray, n: int, x: FloatArray) -> None:
         x[i] = s / L[i, i]
 
 
-@jit
+@jit_bare
 def _solve_partition(Hr: FloatArray, f: FloatArray, b: FloatArray, m: int, side: Any, x: FloatArray,
                      K: FloatArray, L: FloatArray, rhs: FloatArray, free: Any) -> bool:
     """Stationary point of ``½ x^T Hr x + f^T x`` with ``x_i = side_i b_i`` where ``side_i != 0``.
@@ -169,7 +169,7 @@ def _solve_partition(Hr: FloatArray, f: FloatArray, b: FloatArray, m: int, side:
     return True
 
 
-@jit
+@jit_bare
 def _scaling(Hr: FloatArray, L: FloatArray, m: int, s: FloatArray, col: FloatArray) -> bool:
     """daqp's constraint scaling ``s_j = (Hr^-1)_jj^-1/2``; False if ``Hr`` is not positive definite.
 
@@ -189,7 +189,7 @@ def _scaling(Hr: FloatArray, L: FloatArray, m: int, s: FloatArray, col: FloatArr
     return True
 
 
-@jit
+@jit_bare
 def box_qp(
     H: FloatArray,
     f: FloatArray,
@@ -236,9 +236,9 @@ def box_qp(
         0 if the guess was kept; else daqp's iteration count for the same path (its
         ``info["iterations"]``).
     """
-    Hr = work[: m * m].reshape((m, m))
-    L = work[m * m : 2 * m * m].reshape((m, m))
-    K = work[2 * m * m : 3 * m * m].reshape((m, m))
+    Hr = view2d(work, 0, m, m)
+    L = view2d(work, m * m, m, m)
+    K = view2d(work, 2 * m * m, m, m)
     o = 3 * m * m
     s = work[o : o + m]
     lam = work[o + m : o + 2 * m]
@@ -379,7 +379,7 @@ def box_qp(
     return FALLBACK, ITER_LIMIT
 
 
-@jit
+@jit_bare
 def pivoted_cholesky(C: FloatArray, r: int, tol: float, piv: Any, dots: FloatArray) -> int:
     """LAPACK ``dpstf2`` (lower): ``P^T C P = L L^T`` with complete pivoting; returns the rank.
 
@@ -438,7 +438,7 @@ def pivoted_cholesky(C: FloatArray, r: int, tol: float, piv: Any, dots: FloatArr
     return r
 
 
-@jit
+@jit_bare
 def project_stuck(
     H: FloatArray,
     W: FloatArray,
@@ -461,7 +461,7 @@ def project_stuck(
     ``work`` holds ``r² + 3 r + N`` floats, ``iwork`` ``r`` integers.
     """
     N = v.shape[0]
-    C = work[: r * r].reshape((r, r))
+    C = view2d(work, 0, r, r)
     dots = work[r * r : r * r + 2 * r]
     y = work[r * r + 2 * r : r * r + 3 * r]
     out = work[r * r + 3 * r : r * r + 3 * r + N]
@@ -499,7 +499,7 @@ def project_stuck(
         v[j] = 0.0 if abs(out[j]) <= cut else out[j]
 
 
-@jit
+@jit_bare
 def velocity_step_counted(
     q: FloatArray,
     v: FloatArray,
@@ -534,15 +534,15 @@ def velocity_step_counted(
     # Float workspace, in order: M, A, LA, W, X (N, m), step_matrices scratch, rhs, Qh, then
     # the QP: H, f, bounds, x, and box_qp's / project_stuck's scratch.
     o = 0
-    M = work[o : o + N * N].reshape((N, N))
+    M = view2d(work, o, N, N)
     o += N * N
-    A = work[o : o + N * N].reshape((N, N))
+    A = view2d(work, o, N, N)
     o += N * N
-    LA = work[o : o + N * N].reshape((N, N))
+    LA = view2d(work, o, N, N)
     o += N * N
-    W = work[o : o + m * N].reshape((m, N))
+    W = view2d(work, o, m, N)
     o += m * N
-    X = work[o : o + N * m].reshape((N, m))
+    X = view2d(work, o, N, m)
     o += N * m
     sm = work[o : o + N + 9 * n + 24]
     o += N + 9 * n + 24
@@ -550,7 +550,7 @@ def velocity_step_counted(
     o += N
     Qh = work[o : o + N]
     o += N
-    H = work[o : o + m * m].reshape((m, m))
+    H = view2d(work, o, m, m)
     o += m * m
     f = work[o : o + m]
     o += m
@@ -658,7 +658,7 @@ def velocity_step_counted(
     return OK, iterations
 
 
-@jit
+@jit_bare
 def _forget(guess: Any) -> None:
     for r in range(guess.shape[0]):
         guess[r] = NO_GUESS
@@ -678,7 +678,7 @@ def _signature(t: Any) -> Any:
                    o1, o1, o1, o1, b1, o1, o1, i1, i1)
 
 
-@jit_typed(_signature)
+@jit_typed(_signature, nrt=False)
 def velocity_step_kernel(
     q: FloatArray,
     v: FloatArray,

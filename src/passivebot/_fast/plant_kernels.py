@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from passivebot._fast import jit
+from passivebot._fast import jit, jit_bare, view2d
 
 __all__ = ["odometry_step", "step_energies", "step_matrices", "step_matrices_into"]
 
@@ -83,7 +83,7 @@ def step_matrices(
     return M, A, W, Qh, rhs
 
 
-@jit
+@jit_bare
 def step_matrices_into(
     q: FloatArray,
     v: FloatArray,
@@ -116,19 +116,19 @@ def step_matrices_into(
     N = n + 3
     theta, thd = q[2], v[2]
     c = scratch[:N]
-    b = scratch[N : N + 9 * n].reshape((n, 3, 3))
-    Bk = scratch[N + 9 * n : N + 9 * n + 12].reshape((3, 4))
-    IB = scratch[N + 9 * n + 12 : N + 9 * n + 24].reshape((3, 4))
+    b = view2d(scratch, N, 3 * n, 3)  # the blocks b_k (3, 3) stacked: b_k[r, j] = b[3 k + r, j]
+    Bk = view2d(scratch, N + 9 * n, 3, 4)
+    IB = view2d(scratch, N + 9 * n + 12, 3, 4)
     # B_k (3, N) has non-zeros in columns 0, 1, 2 (rows 0-1) and 3 + k (row 2): keep its
-    # 3 x 3 block b[k] over columns (0, 1, 2); column 3 + k of row 2 is 1.
+    # 3 x 3 block b_k over columns (0, 1, 2); column 3 + k of row 2 is 1.
     b[:] = 0.0
     for k in range(n):
         psi = q[3 + k]
         cp, sp = math.cos(psi), math.sin(psi)
         cb, sb = math.cos(theta - psi), math.sin(theta - psi)
         jx, jy = -attachments[k, 1], attachments[k, 0]
-        b[k, 0, 0], b[k, 0, 1], b[k, 0, 2] = cp, sp, cb * jx - sb * jy
-        b[k, 1, 0], b[k, 1, 1], b[k, 1, 2] = -sp, cp, sb * jx + cb * jy
+        b[3 * k, 0], b[3 * k, 1], b[3 * k, 2] = cp, sp, cb * jx - sb * jy
+        b[3 * k + 1, 0], b[3 * k + 1, 1], b[3 * k + 1, 2] = -sp, cp, sb * jx + cb * jy
     M[:, :] = 0.0
     M[0, 0] += object_mass
     M[1, 1] += object_mass
@@ -141,7 +141,7 @@ def step_matrices_into(
         Bk[:, :] = 0.0
         for r in range(2):
             for j in range(3):
-                Bk[r, j] = b[k, r, j]
+                Bk[r, j] = b[3 * k + r, j]
         Bk[2, 3] = 1.0
         cols = (0, 1, 2, 3 + k)
         for r in range(3):
@@ -177,7 +177,9 @@ def step_matrices_into(
         g2 = I[2, 0] * x1[0] + I[2, 1] * x1[1] + I[2, 2] * x1[2] + (nu0 * p1 - nu1 * p0)
         for j in range(4):
             c[cols[j]] += Bk[0, j] * g0 + Bk[1, j] * g1 + Bk[2, j] * g2
-    A[:, :] = M
+    for i in range(N):
+        for j in range(N):
+            A[i, j] = M[i, j]
     if damped:
         for i in range(N):
             for j in range(N):
@@ -200,7 +202,7 @@ def step_matrices_into(
         rhs[i] = acc + dt * (Qh[i] - c[i])
 
 
-@jit
+@jit_bare
 def step_energies(
     A: FloatArray,
     v_free: FloatArray,
