@@ -69,6 +69,7 @@ def test_constants_are_brake_qps() -> None:
     assert bk.REGULARISATION == bq.REGULARISATION
     assert bk.RANK_CUT == bq._RANK_CUT
     assert bk.NOISE == bq._NOISE
+    assert bk.PRIMAL_TOL == bq.PRIMAL_TOL
 
 
 @pytest.mark.parametrize("n", [2, 3, 4, 8])
@@ -89,7 +90,7 @@ def test_random_states_agree_with_the_reference(n: int) -> None:
             done += 1
         else:
             fell_back += 1
-    assert fell_back <= 3, fell_back  # only where daqp's tolerance decides
+    assert fell_back == 0, fell_back  # the exact tolerance leaves nothing to daqp's path
 
 
 def test_all_stuck_locks_every_dof_exactly() -> None:
@@ -119,34 +120,53 @@ def test_recorded_stick_slip_run_agrees() -> None:
             if not _compare(plant, np.asarray(s.q), np.asarray(s.v), cmd, f):
                 fell_back += 1
             s = plant.step(s, cmd, f)
-        assert fell_back <= 6, (n, fell_back)
+        assert fell_back == 0, (n, fell_back)
 
 
-def _kernel_args(plant: Plant, q: np.ndarray, v: np.ndarray, c: np.ndarray) -> tuple[object, ...]:
+def _kernel_args(plant: Plant, q: np.ndarray, v: np.ndarray, c: np.ndarray,
+                 guess: np.ndarray | None = None) -> tuple[object, ...]:
     m = plant.model
     consts = st._constants(m)
     nf, ni = consts[-1]
     N, k = m.N, m.n * m.k
     outs = (np.empty(N), np.empty(N), np.empty(k), np.empty(k), np.empty(k, dtype=bool), np.empty(6), np.zeros(nf),
-            np.zeros(ni, dtype=np.int64))
+            np.zeros(ni, dtype=np.int64), np.full(k, bk.NO_GUESS, dtype=np.int64) if guess is None else guess.copy())
     return (q, v, c.reshape(-1), np.array([[5.0, -3.0]]), plant.params.dt, *consts[:10], *outs)
 
 
-def test_interpreted_kernel_equals_compiled_bit_for_bit() -> None:
+def _interpreted(monkeypatch: pytest.MonkeyPatch) -> object:
+    """``velocity_step_counted`` with every kernel it calls interpreted (their ``py_func``)."""
+    from passivebot._fast import plant_kernels as pk
+
+    for mod in (bk, pk):
+        for name, fn in list(vars(mod).items()):
+            if hasattr(fn, "py_func") and getattr(fn, "py_func", fn) is not fn:
+                monkeypatch.setattr(bk, name, fn.py_func, raising=False)
+    return bk.velocity_step_counted
+
+
+def test_interpreted_kernel_equals_compiled_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    compiled = bk.velocity_step_kernel
+    counted = bk.velocity_step_counted
+    interpreted = _interpreted(monkeypatch)
     rng = np.random.default_rng(7)
     for n in (2, 3):
         plant = _plant(n)
-        for kind in KINDS:
+        guess = np.full(3 * n, bk.NO_GUESS, dtype=np.int64)
+        for kind in KINDS * 2:  # the second round warm (the guess of the previous state)
             q = np.concatenate([rng.uniform(-1, 1, 2), rng.uniform(-math.pi, math.pi, 1 + n)])
             v = rng.normal(0.0, 0.3, n + 3)
             c = _levels(rng, (n, 3), kind)
-            a = _kernel_args(plant, q, v, c)
-            b = _kernel_args(plant, q, v, c)
-            sa = bk.velocity_step_kernel(*a)
-            sb = bk.velocity_step_kernel.py_func(*b)
-            assert sa == sb
-            for x, y in zip(a[15:21], b[15:21], strict=True):
-                assert np.array_equal(x, y), kind
+            a = _kernel_args(plant, q, v, c, guess)
+            b = _kernel_args(plant, q, v, c, guess)
+            e = _kernel_args(plant, q, v, c, guess)
+            sa = compiled(*a)
+            sb, ib = interpreted(*b)
+            se, ie = counted(*e)
+            assert sa == sb == se and ib == ie
+            for x, y, z in zip(a[15:], b[15:], e[15:], strict=True):
+                assert np.array_equal(x, y) and np.array_equal(x, z), kind
+            guess = np.asarray(a[-1])
 
 
 def test_box_qp_follows_daqps_path() -> None:
@@ -171,16 +191,17 @@ def test_box_qp_follows_daqps_path() -> None:
         b = h * cmd.reshape(-1)
         Hr = H.copy()
         Hr.flat[:: H.shape[0] + 1] += bq.REGULARISATION * H.diagonal().max()
-        _, _, flag, info = daqp.solve(Hr, g, np.zeros((0, 6)), b.copy(), -b)
+        _, _, flag, info = daqp.solve(Hr, g, np.zeros((0, 6)), b.copy(), -b, primal_tol=bq.PRIMAL_TOL * b.max())
         x, side = np.empty(6), np.empty(6, dtype=np.int64)
-        status, iters = bk.box_qp(H, g, b, 6, bq.REGULARISATION, x, side, np.empty(200), np.empty(12, dtype=np.int64))
+        status, iters = bk.box_qp(H, g, b, 6, bq.REGULARISATION, x, side, np.empty(200), np.empty(12, dtype=np.int64),
+                                  False)
         if status == bk.OK:
             assert flag == 1
             assert np.array_equal(side, np.sign(info["lam"]).astype(np.int64))
             assert iters == info["iterations"]
             checked += 1
         s = plant.step(s, cmd, f)
-    assert checked >= 190
+    assert checked == 200
 
 
 def test_pivoted_cholesky_matches_lapack() -> None:
@@ -214,3 +235,112 @@ def test_paper_run_metrics_equal_the_reference(monkeypatch: pytest.MonkeyPatch) 
                 "mean_human_force_N", "mean_assist_force_N", "time_to_finish_s", "peak_brake_deceleration_mps2",
                 "infeasible_fraction"):
         assert fast.metrics[key] == pytest.approx(ref.metrics[key], rel=1e-9, abs=0.0), key
+
+
+def _stick_slip(n: int, steps: int) -> tuple[Plant, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]]:
+    """The bench's stick-slip run: (q, v, levels, force) per step."""
+    plant = _plant(n)
+    s = plant.reset()
+    rec = []
+    for _ in range(steps):
+        t = s.t
+        cmd = np.clip(0.05 + 0.04 * np.sin(3 * t + np.arange(3 * n).reshape(n, 3)), 0.0, 5.6)
+        f = np.array([[12.0 * n * (1 + math.sin(2 * t)), 4.0 * n * math.cos(1.5 * t)]])
+        rec.append((np.asarray(s.q), np.asarray(s.v), cmd, f))
+        s = plant.step(s, cmd, f)
+    return plant, rec
+
+
+def _run_kernel(plant: Plant, q: np.ndarray, v: np.ndarray, c: np.ndarray, f: np.ndarray,
+                guess: np.ndarray) -> tuple[int, int, tuple[np.ndarray, ...]]:
+    m = plant.model
+    consts = st._constants(m)
+    nf, ni = consts[-1]
+    N, k = m.N, m.n * m.k
+    outs = (np.empty(N), np.empty(N), np.empty(k), np.empty(k), np.empty(k, dtype=bool), np.empty(6), np.zeros(nf),
+            np.zeros(ni, dtype=np.int64))
+    status, iters = bk.velocity_step_counted(q, v, c.reshape(-1), f, plant.params.dt, *consts[:10], *outs, guess)
+    return status, iters, outs[:6]
+
+
+@pytest.mark.parametrize("n", [2, 8])
+def test_warm_start_equals_cold_start_on_a_recorded_run(n: int) -> None:
+    plant, rec = _stick_slip(n, 300)
+    k = 3 * n
+    guess = np.full(k, bk.NO_GUESS, dtype=np.int64)
+    hits = 0
+    for q, v, c, f in rec:
+        sw, iw, warm = _run_kernel(plant, q, v, c, f, guess)
+        cold_guess = np.full(k, bk.NO_GUESS, dtype=np.int64)
+        sc, ic, cold = _run_kernel(plant, q, v, c, f, cold_guess)
+        assert sw == sc == bk.OK and ic > 0
+        hits += iw == 0
+        # Same partition, hence the same projection: v+, the wheel speeds and energies bit for bit
+        # (only the unpolished impulses of stuck wheels may differ, by the QP's conditioning).
+        assert np.array_equal(guess, cold_guess)
+        assert np.array_equal(warm[4], cold[4])
+        for a, b in zip(warm[:2] + warm[3:4] + warm[5:], cold[:2] + cold[3:4] + cold[5:], strict=True):
+            assert np.array_equal(a, b)
+        bmax = plant.params.dt * float(c.max())
+        np.testing.assert_allclose(warm[2], cold[2], rtol=0, atol=1e-6 * bmax)
+        # The partition written back: -1 / 0 / +1 by the impulse's side, 0 for a stuck wheel.
+        np.testing.assert_array_equal(guess, np.where(cold[4], 0, np.sign(cold[2])).astype(np.int64))
+    # Measured: the previous step's partition is this step's in 299 of 300 steps at n = 2, 297 at n = 8.
+    assert hits >= 0.95 * len(rec), hits
+
+
+def test_a_wrong_guess_is_rejected_and_a_released_brake_forgotten() -> None:
+    plant, rec = _stick_slip(2, 60)
+    q, v, c, f = rec[-1]
+    ref_guess = np.full(6, bk.NO_GUESS, dtype=np.int64)
+    _, _, ref = _run_kernel(plant, q, v, c, f, ref_guess)
+    for wrong in (np.zeros(6), np.ones(6), -np.ones(6), -ref_guess):
+        guess = wrong.astype(np.int64)
+        status, iters, out = _run_kernel(plant, q, v, c, f, guess)
+        assert status == bk.OK and iters > 0  # not the KKT partition: solved from scratch
+        assert np.array_equal(guess, ref_guess) and np.array_equal(out[0], ref[0])
+    c2 = c.copy()
+    c2[0, 1] = 0.0
+    guess = ref_guess.copy()
+    status, _, out = _run_kernel(plant, q, v, c2, f, guess)
+    assert status == bk.OK and guess[1] == 0 and out[2][1] == 0.0
+
+
+def test_the_old_tolerance_let_stuck_wheels_exceed_their_brake() -> None:
+    """daqp's default primal tolerance (1e-6 N m s) against brake_qp's (PRIMAL_TOL max b)."""
+    import daqp
+
+    plant, rec = _stick_slip(2, 400)
+    m, h = plant.model, plant.params.dt
+    worst_old = worst_new = worst_kernel = -math.inf
+    for q, v, c, f in rec:
+        asm = m.assemble(q, v)
+        W = asm.wheel_map
+        A = asm.mass_matrix + h * m.damping_matrix(W)
+        X = bq.spd_solve(A, np.column_stack([asm.mass_matrix @ v + h * (m.human_generalized_force(q, f)
+                                                                      - asm.velocity_terms), W.T]))
+        H = W @ X[:, 1:]
+        H = 0.5 * (H + H.T)
+        g = W @ X[:, 0]
+        b = h * c.reshape(-1)
+        Hr = H.copy()
+        Hr.flat[:: H.shape[0] + 1] += bq.REGULARISATION * H.diagonal().max()
+        for tol in (None, bq.PRIMAL_TOL * b.max()):
+            x, _, flag, info = daqp.solve(Hr, g, np.zeros((0, 6)), b.copy(), -b, **({} if tol is None else
+                                                                                   {"primal_tol": tol}))
+            assert flag == 1
+            stuck = info["lam"] == 0.0
+            over = float(np.max(((np.abs(x) - b) / b)[stuck], initial=-math.inf))  # of the wheel's own bound
+            if tol is None:
+                worst_old = max(worst_old, over)
+            else:
+                worst_new = max(worst_new, over)
+        xk, side = np.empty(6), np.empty(6, dtype=np.int64)
+        status, _ = bk.box_qp(H, g, b, 6, bq.REGULARISATION, xk, side, np.empty(200), np.empty(12, dtype=np.int64),
+                              False)
+        assert status == bk.OK
+        worst_kernel = max(worst_kernel, float(np.max(((np.abs(xk) - b) / b)[side == 0], initial=-math.inf)))
+    # Measured: the old tolerance held a wheel needing 1.27 % more than its brake's bound; with
+    # PRIMAL_TOL every stuck wheel is strictly inside it (the closest at -0.43 %).
+    assert worst_old > 0.01
+    assert worst_new < 0.0 and worst_kernel < 0.0
