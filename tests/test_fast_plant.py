@@ -310,8 +310,9 @@ def test_the_old_tolerance_let_stuck_wheels_exceed_their_brake() -> None:
     """daqp's default primal tolerance (1e-6 N m s) against brake_qp's (PRIMAL_TOL max b)."""
     import daqp
 
-    plant, rec = _stick_slip(2, 400)
+    plant, rec = _stick_slip(32, 200)
     m, h = plant.model, plant.params.dt
+    k = 96
     worst_old = worst_new = worst_kernel = -math.inf
     for q, v, c, f in rec:
         asm = m.assemble(q, v)
@@ -326,7 +327,7 @@ def test_the_old_tolerance_let_stuck_wheels_exceed_their_brake() -> None:
         Hr = H.copy()
         Hr.flat[:: H.shape[0] + 1] += bq.REGULARISATION * H.diagonal().max()
         for tol in (None, bq.PRIMAL_TOL * b.max()):
-            x, _, flag, info = daqp.solve(Hr, g, np.zeros((0, 6)), b.copy(), -b, **({} if tol is None else
+            x, _, flag, info = daqp.solve(Hr, g, np.zeros((0, k)), b.copy(), -b, **({} if tol is None else
                                                                                    {"primal_tol": tol}))
             assert flag == 1
             stuck = info["lam"] == 0.0
@@ -335,12 +336,12 @@ def test_the_old_tolerance_let_stuck_wheels_exceed_their_brake() -> None:
                 worst_old = max(worst_old, over)
             else:
                 worst_new = max(worst_new, over)
-        xk, side = np.empty(6), np.empty(6, dtype=np.int64)
-        status, _ = bk.box_qp(H, g, b, 6, bq.REGULARISATION, xk, side, np.empty(200), np.empty(12, dtype=np.int64),
-                              False)
+        xk, side = np.empty(k), np.empty(k, dtype=np.int64)
+        status, _ = bk.box_qp(H, g, b, k, bq.REGULARISATION, xk, side, np.empty(3 * k * k + 6 * k),
+                              np.empty(2 * k, dtype=np.int64), False)
         assert status == bk.OK
         worst_kernel = max(worst_kernel, float(np.max(((np.abs(xk) - b) / b)[side == 0], initial=-math.inf)))
-    # Measured: the old tolerance held a wheel needing 1.27 % more than its brake's bound; with
-    # PRIMAL_TOL every stuck wheel is strictly inside it (the closest at -0.43 %).
+    # Measured (n = 32, 200 steps): the old tolerance held a wheel needing 7.3 % more than its
+    # brake's bound; with PRIMAL_TOL every stuck wheel is strictly inside it (the closest at -0.011 %).
     assert worst_old > 0.01
     assert worst_new < 0.0 and worst_kernel < 0.0
