@@ -11,29 +11,37 @@ cut) and the energies (:func:`~passivebot._fast.plant_kernels.step_energies`).
 Why hand-written: daqp and LAPACK cannot be called from numba, and at n = 2 the Python around
 them (two dozen numpy calls, the daqp and LAPACK wrappers) costs 30 times the arithmetic.
 
-The QP solver mirrors daqp. daqp is a dual active-set method (Goldfarb and Idnani's, on the
-least-distance form of the QP) that stops as soon as no bound is violated by more than its
-primal tolerance ``1e-6`` (in impulse units, N m s): the partition the reference reads from it
-is therefore *not* always the exact KKT partition of the regularised QP (on a stick-slip run
-at n = 2, in about 0.3 % of the steps a stuck wheel needs up to 1e-6 more impulse than its
-bound). An exact solver would change those steps by more than rounding, so :func:`box_qp`
-follows daqp's own path: from the unconstrained minimiser, add the bound with the largest
-*normalised* violation ``s_j (|x_j| - b_j)``, ``s_j = (H^-1)_jj^-1/2`` (daqp's row
-normalisation), among those violated by more than ``1e-6``; compute the constrained stationary
-point of the working set; drop the blocking bound of a wrong-signed multiplier by daqp's ratio
-test; stop when no bound qualifies. Its tolerances and guards are daqp's defaults (dual
+The QP solver. brake_qp passes daqp the exact primal tolerance ``PRIMAL_TOL max b``
+(``1e-7``; see its docstring), so the partition is the unique KKT partition of the regularised
+QP (strictly convex), up to degenerate ties (a stuck wheel within the tolerance of its bound).
+:func:`box_qp` first tries a *guessed* partition (the previous step's, kept by the caller in
+``guess``): one Cholesky factorisation of its free block, kept iff the KKT conditions hold with
+the tolerances of the exact path below (free entries inside their box up to ``PRIMAL_TOL max b``,
+multipliers of active bounds of the right sign up to daqp's dual tolerance). Otherwise it
+follows daqp's own dual active-set path (Goldfarb and Idnani's, on the least-distance form)
+from scratch: from the unconstrained minimiser, add the bound with the largest *normalised*
+violation ``s_j (|x_j| - b_j)``, ``s_j = (H^-1)_jj^-1/2`` (daqp's row normalisation), among
+those violated by more than the primal tolerance; compute the constrained stationary point of
+the working set; drop the blocking bound of a wrong-signed multiplier by daqp's ratio test;
+stop when no bound qualifies. Its other tolerances and guards are daqp's defaults (dual
 tolerance 1e-12, progress 1e-14 over 10 iterations, 1000 iterations). Where daqp would do
 something this mirror does not (a cycling repair, a singular working set, an iteration limit,
 a Hessian that is not numerically positive definite) :func:`box_qp` returns a non-zero status
-and the caller solves the step by the daqp reference instead; so it does where the answer
-hangs on daqp's rounding or exact path: a free bound violated within the tolerance at the end,
-or by ``1e-6 (1 ± 1e-3)`` at any step (measured: 0.2 % of the steps at n = 2, 0.3 % at n = 8,
-6 % at n = 32 on the bench's stick-slip run; with that, the same partition and the same iteration
-count as daqp on every other step). The arithmetic is that of the
-x-space (a Cholesky factor of the free block), not daqp's least-distance form, so the impulses
-of stuck wheels (daqp's ``x``, not polished by the reference) agree with daqp's to the
-conditioning of the regularised QP (about 1e-7 relative); the partition, ``v+``, the wheel
+and the caller solves the step by the daqp reference instead. Measured on the bench's
+stick-slip runs (400 steps) and the paper run (21 750 steps): no such step; the guess is kept in
+99.5 % of the steps at n = 2, 99 % at n = 8, 96 % at n = 32, 98.6 % in the paper run; the
+partition is the reference's on every step, warm or cold, ``v+`` within 2e-15 of it (relative
+to ``max |v|``), and warm and cold starts give the same ``v+`` bit for bit. The arithmetic is
+that of the x-space (a Cholesky factor of the free block), not daqp's least-distance form, so
+the impulses of stuck wheels (daqp's ``x``, not polished by the reference) agree with daqp's to
+the conditioning of the regularised QP (about 1e-7 relative); the partition, ``v+``, the wheel
 speeds and the energies agree to rounding.
+
+Speed (n = 2, from a compiled loop, one core of a loaded machine): about 2.1 us a step with the
+guess, 3.8 us without. The kernels are compiled without numba's reference counting
+(:func:`~passivebot._fast.jit_bare`) and make their 2-d views with
+:func:`~passivebot._fast.view2d`: the atomic reference-count updates of every view and numba's
+reshape helper were half of the step's time.
 
 Buffers: :func:`work_sizes` gives the float and integer workspace sizes for ``n`` robots with
 ``k`` wheels; the kernels write only into the buffers they are given and allocate nothing.

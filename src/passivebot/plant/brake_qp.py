@@ -29,6 +29,19 @@ reported are daqp's, inside the box exactly, with slipping ones set to exactly `
 ``A (v+ - v_f) = W^T lambda`` then holds to about 1e-8 relative (the regularisation), which
 only affects the stuck wheels' reported torques, never the motion or the energy bookkeeping
 (stuck wheels do no work).
+
+Feasibility tolerance (a physics fix). daqp stops when no bound is violated by more than its
+primal tolerance; its default, 1e-6 in impulse units (N m s), is 1 % to 50 % of the bounds
+``b = h c`` here (about 2e-6 ... 9e-5 N m s) and exceeds nearly released ones. A wheel could
+thus be held stuck needing more impulse than its brake gives, ``|tau| <= c`` violated: by up to
+1.3 % of the wheel's bound at n = 2 and 8, 9.6 % at n = 32 on the bench's stick-slip run, and up
+to 91 times the bound (1.4 times the largest bound of the step) in the paper run, on brakes being
+released. We pass ``primal_tol = PRIMAL_TOL max b`` with ``PRIMAL_TOL = 1e-7``: far below
+physical significance, above rounding (daqp's ``x`` agrees with a long-double solution of the
+same partition to 1.2e-8 max b at worst on those runs; every tolerance from 1e-8 to 1e-15 max b
+gives the same partitions there). The partition is then the exact KKT partition of the
+regularised QP: on the same runs every stuck wheel is strictly inside its bound (the closest at
+-0.43 % of its bound at n = 2, -0.13 % at n = 8, -0.009 % at n = 32, -0.004 % in the paper run).
 """
 
 from __future__ import annotations

@@ -164,7 +164,11 @@ def _compiled_step(
     """:func:`velocity_step` by :func:`passivebot._fast.brake_kernels.velocity_step_kernel`; None: use the reference.
 
     The kernel is called without numba's type dispatch, so the arguments are checked here to be
-    exactly of its signature (float64, right number of dimensions, plain ndarrays).
+    exactly of its signature (float64, right number of dimensions, plain ndarrays). It is called
+    cold (``guess`` all ``NO_GUESS``): a guess kept between calls would have to live with the
+    state it was found for (a model is shared by plants, tests and threads stepping unrelated
+    states), and the warm start only saves about 2 us here against some 15 us of Python around
+    the call; a compiled loop that owns its state keeps one (the kernel's docstring).
     """
     s, inertia, jac, mass, yaw, handles, rolling, damping, joint, damped, (nf, ni) = _constants(model)
     f = human_forces
