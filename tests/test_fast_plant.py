@@ -146,10 +146,8 @@ def _interpreted(monkeypatch: pytest.MonkeyPatch) -> object:
 
 
 def test_interpreted_kernel_equals_compiled_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
-    compiled = bk.velocity_step_kernel
-    counted = bk.velocity_step_counted
-    interpreted = _interpreted(monkeypatch)
     rng = np.random.default_rng(7)
+    cases, results = [], []
     for n in (2, 3):
         plant = _plant(n)
         guess = np.full(3 * n, bk.NO_GUESS, dtype=np.int64)
@@ -158,15 +156,19 @@ def test_interpreted_kernel_equals_compiled_bit_for_bit(monkeypatch: pytest.Monk
             v = rng.normal(0.0, 0.3, n + 3)
             c = _levels(rng, (n, 3), kind)
             a = _kernel_args(plant, q, v, c, guess)
-            b = _kernel_args(plant, q, v, c, guess)
             e = _kernel_args(plant, q, v, c, guess)
-            sa = compiled(*a)
-            sb, ib = interpreted(*b)
-            se, ie = counted(*e)
-            assert sa == sb == se and ib == ie
-            for x, y, z in zip(a[15:], b[15:], e[15:], strict=True):
-                assert np.array_equal(x, y) and np.array_equal(x, z), kind
+            sa = bk.velocity_step_kernel(*a)
+            se, ie = bk.velocity_step_counted(*e)
+            assert sa == se
+            cases.append(_kernel_args(plant, q, v, c, guess))
+            results.append((se, ie, a[15:], e[15:]))
             guess = np.asarray(a[-1])
+    interpreted = _interpreted(monkeypatch)  # compiled code first: numba must not compile under the patch
+    for args, (se, ie, a, e) in zip(cases, results, strict=True):
+        sb, ib = interpreted(*args)
+        assert sb == se and ib == ie
+        for x, y, z in zip(a, args[15:], e, strict=True):
+            assert np.array_equal(x, y) and np.array_equal(x, z)
 
 
 def test_box_qp_follows_daqps_path() -> None:
