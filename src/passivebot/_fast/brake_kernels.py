@@ -24,7 +24,10 @@ violation ``s_j (|x_j| - b_j)``, ``s_j = (H^-1)_jj^-1/2`` (daqp's row normalisat
 those violated by more than the primal tolerance; compute the constrained stationary point of
 the working set; drop the blocking bound of a wrong-signed multiplier by daqp's ratio test;
 stop when no bound qualifies. Its other tolerances and guards are daqp's defaults (dual
-tolerance 1e-12, progress 1e-14 over 10 iterations, 1000 iterations). Where daqp would do
+tolerance 1e-12, 1000 iterations) but for the cycling guard: no progress (1e-14 relative to
+the objective, not daqp's absolute 1e-14) over 10 + m iterations, since with many wheels held
+at rest the objective is ~1e-12 and long runs of degenerate adds are normal (16 robots: every
+step went to daqp under daqp's own guard). Where daqp would do
 something this mirror does not (a cycling repair, a singular working set, an iteration limit,
 a Hessian that is not numerically positive definite) :func:`box_qp` returns a non-zero status
 and the caller solves the step by the daqp reference instead. Measured on the bench's
@@ -89,7 +92,7 @@ NOISE = 1e-14
 # daqp's default settings, and its test for a diagonal Hessian (off-diagonals within 1e-12).
 PRIMAL_TOL = 1e-7  # relative to max b, as brake_qp.PRIMAL_TOL (daqp's default is 1e-6 absolute)
 DUAL_TOL = 1e-12
-PROGRESS_TOL = 1e-14
+PROGRESS_TOL = 1e-14  # relative to the dual objective (daqp's is absolute, on its scaled form)
 CYCLE_TOL = 10
 ITER_LIMIT = 1000
 DIAGONAL_TOL = 1e-12
@@ -377,9 +380,15 @@ def box_qp(
         lam[n_active] = 1.0 if upper else -1.0
         side[add] = 1 if upper else -1
         n_active += 1
-        if fval - best < PROGRESS_TOL:
+        # Progress relative to the objective (held at rest, it is ~1e-12: an absolute 1e-14 is
+        # no test), and up to CYCLE_TOL + m adds without it: a degenerate add gains nothing, and
+        # with many wheels held, dozens of them come in a row before the partition is found
+        # (measured: 16 robots, all 48 wheels held, 17 iterations to daqp's own partition). The
+        # answer does not depend on the path (it is kept only if it passes the KKT test), so
+        # this guard only bounds the work of a real cycle.
+        if fval - best <= PROGRESS_TOL * abs(best):
             cycles += 1
-            if cycles > CYCLE_TOL:
+            if cycles > CYCLE_TOL + m:
                 return FALLBACK, it  # daqp would reorder and refactorise here
         else:
             best = fval
