@@ -41,4 +41,4 @@ bench: $(STAMP_TEST)
 	$(BIN)/python -m bench
 
 clean:
-	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache .hypothesis src/passivebot/_fast/__pycache__

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -335,3 +337,22 @@ def test_a_robot_with_its_allocation_kernels_pickles_without_them() -> None:
     for other in (pickle.loads(pickle.dumps(robot)), copy.deepcopy(robot)):
         assert other == robot and "_brakes_one" not in other.__dict__
         assert pb.allocate_brakes(other, w, fv).torques.tobytes() == want.tobytes()
+
+
+def test_the_numba_cache_directory_follows_every_kernel_source(tmp_path: Any) -> None:
+    """A change to any kernel file gives a fresh cache: numba alone would keep the closed loop's
+    machine code when only a kernel it calls (in another file) changed."""
+    import shutil
+
+    import passivebot._fast as fast_pkg
+
+    src = Path(fast_pkg.__file__).parent
+    for f in src.glob("*.py"):
+        shutil.copy(f, tmp_path / f.name)
+    first = fast_pkg._cache_dir(str(tmp_path))
+    assert first is not None and Path(first).parent == tmp_path / "__pycache__" and Path(first).is_dir()
+    assert fast_pkg._cache_dir(str(tmp_path)) == first  # same sources, same directory
+    with open(tmp_path / "brake_kernels.py", "a") as f:
+        f.write("\n# a change in a kernel the loop calls\n")
+    second = fast_pkg._cache_dir(str(tmp_path))
+    assert second is not None and second != first

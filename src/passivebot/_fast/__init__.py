@@ -13,6 +13,7 @@ fallback is the interpreted kernel itself.
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import importlib.util
 import os
@@ -32,8 +33,36 @@ HAVE_NUMBA: bool = importlib.util.find_spec("numba") is not None
 #: True if the compiled kernels are used.
 ENABLED: bool = HAVE_NUMBA and os.environ.get(DISABLE_ENV, "") in ("", "0")
 
+
+
+def _cache_dir(here: str | None = None) -> str | None:
+    """A numba cache directory named after the kernels' own sources, or None (numba's default).
+
+    numba keys a cached function by its own file only: a kernel that calls kernels of another
+    file (the closed loop calls the control, plant and allocation kernels) would load its old
+    machine code after one of those files changed. One directory per version of all the kernel
+    sources makes any change a fresh cache; older directories are left to ``make clean``.
+    """
+    here = here or os.path.dirname(os.path.abspath(__file__))
+    digest = hashlib.sha256()
+    for name in sorted(os.listdir(here)):
+        if name.endswith(".py"):
+            with open(os.path.join(here, name), "rb") as f:
+                digest.update(name.encode() + b"\0" + f.read())
+    path = os.path.join(here, "__pycache__", f"numba-{digest.hexdigest()[:16]}")
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return None  # a read-only install: numba's own choice of a cache directory
+    return path if os.access(path, os.W_OK) else None
+
+
 # Imported only when used: numba and llvmlite hold about 60 MB once loaded.
 _numba: Any = importlib.import_module("numba") if ENABLED else None
+if _numba is not None and not os.environ.get("NUMBA_CACHE_DIR"):  # the user's choice wins
+    _dir = _cache_dir()
+    if _dir is not None:
+        _numba.config.CACHE_DIR = _dir  # read when a kernel's cache is first located
 
 
 def jit(fn: F) -> F:
