@@ -1,10 +1,16 @@
 """Closed-loop cost: one step against MuJoCo, scaling with n, the paper run end to end, memory.
 
 * ``step_ratio_vs_mujoco``: one closed-loop step (the human's force, every robot's controller,
-  the plant step) at n = 2 over ``mujoco.mj_step`` on a MuJoCo model with the same degrees of
-  freedom (object x, y, yaw and one free yaw joint per robot) and joint friction losses
-  (``frictionloss``), both in CPU time per step.
-* ``scaling_exponent``: slope of log(closed-loop step cost) against log(n), n = 2 … 64.
+  the plant step, a record every 10th step) at n = 2 over ``mujoco.mj_step`` on a MuJoCo model
+  with the same degrees of freedom (object x, y, yaw and one free yaw joint per robot) and
+  joint friction losses (``frictionloss``), both in CPU time per step. The closed loop is the
+  one ``simulate`` runs: the compiled loop of :mod:`passivebot.sim_fast` when numba is
+  enabled (the Python loop otherwise). Its step cost is the difference of two ``simulate``
+  runs of different lengths over the difference of their steps, so the set-up and the metrics
+  (fixed costs) cancel. ``closed_loop_step_us_python_n2`` is the Python loop's step for
+  comparison (``Plant.step`` and each controller's ``step`` called from Python).
+* ``scaling_exponent``: slope of log(closed-loop step cost) against log(n), n = 2 … 64, of the
+  same closed loop.
 * ``realtime_factor_paper``: simulated seconds per wall second of ``simulate(paper)``,
   recording at 100 Hz (its built-in rate).
 * ``peak_rss_mb_1h``: peak resident memory of a one-hour run on the closed loop path (which
@@ -87,6 +93,20 @@ def loop_step_seconds(n: int, steps: int, repeat: int, controller: str = "distri
             state = plant.step(state, cmd, np.asarray(force, dtype=float).reshape(1, 2))
 
     return best_time(run, repeat, clock=time.process_time) / steps
+
+
+def simulate_step_seconds(n: int, steps: int, repeat: int, controller: str = "distributed") -> float:
+    """CPU seconds of one closed-loop step of ``simulate`` (module docstring: a difference of two runs)."""
+    from passivebot.sim import simulate
+
+    # The loop path never finishes early, so every run takes exactly duration / dt steps.
+    base = scenario_with_robots(n, path={"kind": "loop"})
+    dt = base.dt
+    short, long = (base.with_overrides({"duration": d * dt}) for d in (steps // 10, steps + steps // 10))
+    simulate(short, controller)  # compile / load the kernels outside the timing
+    t_short = best_time(lambda: simulate(short, controller), repeat, clock=time.process_time)
+    t_long = best_time(lambda: simulate(long, controller), repeat, clock=time.process_time)
+    return max(t_long - t_short, 0.0) / steps
 
 
 def realtime_factor(duration: float | None) -> float:
@@ -181,13 +201,15 @@ def peak_rss_1h(d1: float, d2: float) -> dict[str, float]:
 def run(tiny: bool = False) -> dict[str, float]:
     steps, repeat = (20, 1) if tiny else (1000, 3)
     out: dict[str, float] = {}
-    t_loop = loop_step_seconds(2, steps, repeat)
+    sim_steps = 200 if tiny else 20_000
+    t_loop = simulate_step_seconds(2, sim_steps, repeat)
     t_mj = mujoco_step_seconds(2, 20 * steps, repeat)
     out["closed_loop_step_us_n2"] = t_loop * 1e6
+    out["closed_loop_step_us_python_n2"] = loop_step_seconds(2, steps // 5 if tiny else steps // 2, repeat) * 1e6
     out["mujoco_step_us_n2"] = t_mj * 1e6
     out["step_ratio_vs_mujoco"] = t_loop / t_mj
     ns = (2, 4, 8) if tiny else (2, 4, 8, 16, 32, 64)
-    costs = [loop_step_seconds(n, max(10, steps // 5), repeat) for n in ns]
+    costs = [simulate_step_seconds(n, max(200, sim_steps // n), repeat) for n in ns]
     for n, c in zip(ns, costs, strict=True):
         out[f"closed_loop_step_us_n{n}"] = c * 1e6
     out["scaling_exponent"] = float(np.polyfit(np.log(ns), np.log(costs), 1)[0])

@@ -5,12 +5,13 @@ Each sweep runs in a fresh process (``python -c``), through the public ``run_swe
 sweep -j N`` would: both pay the pool's start-up (the fork server importing the simulation and
 loading the compiled kernels), and neither inherits it from the other.
 
-The cases: 3 human speeds x 4 durations (6 to 15 s, so the cases differ in length; a fast
-human finishes the path before 15 s, which only shortens that case) = 12 cases, ~120 simulated
-seconds, ~15 s of work on one core since the control step is compiled. With 2 to 5 s cases
-(the earlier set, sized for the slower Python step) the work had shrunk to ~6 s against ~0.8 s
-of serial start-up, which alone capped the efficiency near 0.88 on an idle machine; this set
-keeps the start-up near a twentieth of the work and the bench under a minute.
+The cases: 3 human speeds x 4 durations (150 to 450 s on a 60 m x 40 m looping path, 196 m
+long, so the cases differ in length; the fastest human finishes the lap in about 390 s, which
+only shortens that case) = 12 cases, ~3 500 simulated seconds, ~15 s of work on one core with
+the compiled closed loop (about 4 µs a step). The earlier sets (6 to
+15 s on the paper path, sized for the Python loop's 170 µs step) now take well under a second
+of work against ~1 s of serial start-up, which alone would cap the efficiency; this set keeps
+the start-up near a fifteenth of the work and the bench under a minute.
 
 Supporting figures: ``sweep_startup_s`` (the 1-worker wall time not spent in cases: pool
 start-up and the per-case writes) and ``sweep_case_slowdown`` (mean wall time of a case on 2
@@ -27,7 +28,7 @@ import json, sys, tempfile, time
 from passivebot.scenario import load_scenario
 from passivebot.sweep import build_cases, parse_param, run_sweep
 workers, speeds, durations = int(sys.argv[1]), sys.argv[2], sys.argv[3]
-data = load_scenario("paper").model_dump(mode="json")
+data = load_scenario("paper").with_overrides({"path": {"kind": "loop", "width": 60.0, "height": 40.0}}).model_dump(mode="json")
 params = [parse_param(f"human.speed={speeds}"), parse_param(f"duration={durations}")]
 cases = build_cases(data, params, ["distributed"])
 with tempfile.TemporaryDirectory() as out:
@@ -48,7 +49,7 @@ def sweep_run(workers: int, speeds: str, durations: str) -> dict[str, float]:
 
 
 def run(tiny: bool = False) -> dict[str, float]:
-    speeds, durations = ("0.3,0.4", "0.1") if tiny else ("0.2,0.35,0.5", "6,9,12,15")
+    speeds, durations = ("0.3,0.4", "0.1") if tiny else ("0.2,0.35,0.5", "150,250,350,450")
     r1 = sweep_run(1, speeds, durations)
     r2 = sweep_run(2, speeds, durations)
     return {

@@ -55,8 +55,14 @@ def test_json_has_compares_keys_and_values_plus_runtime_ones(tmp_path: Path) -> 
     assert set(got) == set(ref) == {"distributed"}
     extra = set(got["distributed"]) - set(ref["distributed"])
     assert all(k.startswith("runtime_") for k in extra) and "runtime_deadline_misses" in extra
-    # Lockstep: the same run, so the same numbers.
-    assert {k: got["distributed"][k] for k in ref["distributed"]} == ref["distributed"]
+    # Lockstep: the same run, so the same numbers (to rounding: compare runs the compiled loop,
+    # the runtime the Python one; tests/test_sim_fast.py bounds the difference).
+    for key, value in ref["distributed"].items():
+        other = got["distributed"][key]
+        if isinstance(value, float) and isinstance(other, float):
+            assert other == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        else:
+            assert other == value, key
     assert got["distributed"]["runtime_mode"] == "lockstep" and got["distributed"]["runtime_robot_deaths"] == 0
     out = tmp_path / "o"
     assert json.loads((out / "metrics.json").read_text()) == got

@@ -84,7 +84,7 @@ def lockstep_run() -> tuple[RuntimeRun, list[Any]]:
 
 def test_lockstep_equals_in_process_simulation_bit_for_bit() -> None:
     run, _ = lockstep_run()
-    ref = simulate(paper(3.0))
+    ref = simulate(paper(3.0), compiled=False)  # the Python loop, which the runtime runs
     for name in ARRAY_FIELDS:
         np.testing.assert_array_equal(getattr(run.result, name), getattr(ref, name), err_msg=name, strict=True)
     assert run.result.metrics == ref.metrics

@@ -71,7 +71,7 @@ def test_driving_the_loop_by_hand_with_the_controllers_equals_simulate() -> None
             outs = {k: ctrls[k].step(obs[k]) for k in reversed(range(sim.n_robots))}
             sim.apply([outs[k] for k in range(sim.n_robots)])
         sim.advance()
-    a, b = sim.finish(), simulate(SCEN)
+    a, b = sim.finish(), simulate(SCEN, compiled=False)  # the Python loop over Simulation
     for name in ARRAY_FIELDS:
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name, strict=True)
     assert a.metrics == b.metrics

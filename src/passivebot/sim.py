@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from passivebot.control import CONTROLLERS, ControlOutput, make_controller
 from passivebot.kinematics import _cross2
 from passivebot.observation import RobotObservation
-from passivebot.plant import Plant
+from passivebot.plant import Plant, PlantState
 from passivebot.result import Result, compute_metrics
 from passivebot.scenario import (
     Scenario,
@@ -272,6 +272,33 @@ class Simulation:
         rec["brake_force"].append(np.array([o.brake_force for o in outputs]))
         rec["feasible"].append(np.array([o.feasible for o in outputs], dtype=bool))
 
+    def _adopt_records(self, columns: dict[str, NDArray[Any]], control_feasible: NDArray[Any]) -> None:
+        """Take a whole run's recorded columns (:mod:`passivebot.sim_fast`), one array per key."""
+        for key in _RECORDED:
+            self._rec[key] = _Column.of(columns[key])
+        self._control_feasible = _Column.of(control_feasible)
+
+    def _end_compiled(
+        self, steps: int, completed: bool, finish_time: float | None, s_now: float, dist: float, lateral: float,
+        s_hint: float, q: FloatArray, v: FloatArray, levels: FloatArray, torques: FloatArray, angles: FloatArray,
+        speeds: FloatArray, odometry: FloatArray, energy: FloatArray,
+    ) -> None:
+        """Leave the simulation done at plant step ``steps`` with this final state (:mod:`passivebot.sim_fast`)."""
+        frozen = []
+        for a in (q, v, levels, torques, angles, speeds, odometry):
+            a.setflags(write=False)
+            frozen.append(a)
+        self.state = PlantState(
+            t=self.params.dt * steps, q=frozen[0], v=frozen[1], brake_levels=frozen[2], torques=frozen[3],
+            wheel_angles=frozen[4], wheel_speeds=frozen[5], odometry=frozen[6], human_work=float(energy[0]),
+            brake_dissipation=float(energy[1]), rolling_dissipation=float(energy[2]),
+            joint_dissipation=float(energy[3]), step_count=steps,
+        )
+        self.step_index, self.done, self._observed = steps, True, False
+        self.completed, self.finish_time = completed, finish_time
+        self._s_now, self._dist, self._lateral = s_now, dist, lateral
+        self._s_hint = None if math.isnan(s_hint) else s_hint
+
     def finish(self) -> Result:
         """The recorded arrays and their metrics.
 
@@ -327,6 +354,7 @@ def simulate(
     controller: str | None = None,
     *,
     progress: Callable[[float], None] | None = None,
+    compiled: bool = True,
 ) -> Result:
     """Run one scenario in this process: every robot's controller is an object here.
 
@@ -338,6 +366,11 @@ def simulate(
         A key of ``passivebot.control.CONTROLLERS``; None runs the scenario's own.
     progress : callable, optional
         Called with the fraction of the run done (0..1), about every 1 % and at the end.
+    compiled : bool
+        True (default): run the whole closed loop compiled (:mod:`passivebot.sim_fast`) when
+        numba is enabled and the scenario is covered, which agrees with the Python loop to
+        rounding; False: always the Python loop over :class:`Simulation`, the reference, which
+        the runtime's lockstep mode equals bit for bit.
 
     Returns
     -------
@@ -348,11 +381,20 @@ def simulate(
     ------
     ValueError
         If ``controller`` is not a registered name.
+    TypeError
+        If ``compiled`` is not a bool.
     """
+    if not isinstance(compiled, bool):
+        raise TypeError(f"compiled: must be a bool, got {compiled!r}")
     sim = Simulation(scenario, controller)
     controllers = [make_controller(sim.controller, sim.plan, j) for j in range(sim.n_robots)]
     for c in controllers:
         c.reset()
+    if compiled:
+        from passivebot.sim_fast import run_compiled
+
+        if run_compiled(sim, controllers, progress):
+            return sim.finish()
     report_every = max(1, sim.n_steps // 100)
     while True:
         if sim.control_due:
@@ -394,6 +436,13 @@ class _Column:
         self._capacity = min(max(1, int(capacity)), self._MAX_PREALLOC)
         self._buf: NDArray[Any] | None = None
         self._len = 0
+
+    @classmethod
+    def of(cls, samples: NDArray[Any]) -> _Column:
+        """A column holding ``samples`` (first axis: samples) as its buffer, without a copy."""
+        col = cls(max(1, samples.shape[0]))
+        col._buf, col._len = samples, samples.shape[0]
+        return col
 
     def __len__(self) -> int:
         return self._len

@@ -1,0 +1,313 @@
+"""The closed loop of :func:`passivebot.sim.simulate` in one compiled pass (see :mod:`passivebot.sim_fast`).
+
+:func:`closed_loop` runs plant steps ``i0 .. i1`` of a run exactly as ``simulate`` drives a
+:class:`~passivebot.sim.Simulation`: at every control step each robot's own observation
+(its wheel speeds, odometry and free-joint reading, ideal or quantised sensors) goes to its
+own compiled control step (:func:`passivebot._fast.control_kernels.control_step`, one per
+robot, with its own state: nothing is shared between robots but the plant); then the
+pusher's force (:class:`passivebot.human.Pusher` along the heading, no noise), a record when
+one is due (:meth:`Simulation._record <passivebot.sim.Simulation._record>`'s columns), and one
+plant step (brake lag and failures of :func:`passivebot.plant.stepper.brake_levels`, the
+velocity step of :func:`passivebot._fast.brake_kernels.velocity_step_kernel`, wheel angles,
+odometry as :func:`passivebot._fast.plant_kernels.odometry_step`, energies).
+
+Why by hand: the Python loop spends about 170 µs a step calling these pieces (each already
+compiled or vectorised) through Python objects; here they are one machine-code loop with no
+allocation per step but the small arrays of the kernels it calls. The arithmetic is that of
+the reference in the same order, so the two agree to rounding (the tests compare them).
+
+Layouts: the loop's scalar state ``S`` is :data:`S_*`; the records are written at row
+``S[S_NREC]`` of each ``r_*`` array, the control-step feasibility at ``S[S_NCTRL]``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from passivebot._fast import brake_kernels as bk
+from passivebot._fast import control_kernels as ck
+from passivebot._fast import jit
+from passivebot._fast.plant_kernels import step_matrices
+
+__all__ = ["DONE", "FALLBACK", "PLANT_STEP", "RUNNING", "S_SIZE", "closed_loop", "integrate", "workspace"]
+
+#: Return codes of :func:`closed_loop`.
+RUNNING, DONE, FALLBACK, PLANT_STEP = 0, 1, 2, 3
+
+# scalar state: the simulation's hint and last errors, completion, counters
+S_HINT, S_NOW, S_DIST, S_LAT, S_COMPLETED, S_FINISH, S_NREC, S_NCTRL = 0, 1, 2, 3, 4, 5, 6, 7
+S_SIZE = 8
+
+# The control step compiled for the loop's own (writable, 2-D row) array types; the typed
+# entry of control_kernels accepts read-only 1-D arrays only.
+_control_step = jit(ck.control_step.py_func)  # type: ignore[attr-defined]
+_velocity_step = jit(bk.velocity_step_kernel.py_func)  # type: ignore[attr-defined]
+
+
+def workspace(n: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The velocity step's float and integer scratch and its warm start (none yet), ``n`` robots, ``k`` wheels."""
+    nf, ni = bk.work_sizes(n, k)
+    return np.zeros(nf), np.zeros(ni, dtype=np.int64), np.full(n * k, bk.NO_GUESS, dtype=np.int64)
+
+
+@jit
+def _quantise(angle: float, counts: int) -> float:
+    """:func:`passivebot.plant.sensors.quantise` of one angle."""
+    if counts == 0:
+        return angle
+    res = 2.0 * math.pi / counts
+    return math.floor(angle / res) * res
+
+
+@jit
+def _wrap_angle(x: float) -> float:
+    """:func:`passivebot.sim.wrap_angle`: ``math.remainder(x, 2 pi)`` by CPython's own algorithm
+    (exact: ``np.fmod`` is C fmod, exact and the correction is a Sterbenz subtraction), ``-pi`` as ``pi``."""
+    y = 2.0 * math.pi
+    absx = abs(x)
+    m = np.fmod(absx, y)
+    c = y - m
+    if m < c:
+        r = m
+    elif m > c:
+        r = -c
+    else:
+        r = m - 2.0 * np.fmod(0.5 * (absx - m), y)
+    a = math.copysign(1.0, x) * r
+    return math.pi if a == -math.pi else a
+
+
+@jit
+def _path_errors(P: Any, grid: Any, px: float, py: float, hint: float, window: float) -> tuple[float, float, float]:
+    """:func:`passivebot.sim.path_errors`: ``(s, distance, lateral)``; ``hint`` NaN: no hint."""
+    if math.isnan(hint):
+        s = ck._nearest_global(P, px, py)
+    else:
+        s = ck._nearest_near(P, grid, px, py, hint, window)
+    x, y, tx, ty, _h, _k = ck._path_at(P, s)
+    dx, dy = px - x, py - y
+    return s, math.hypot(dx, dy), tx * dy - ty * dx
+
+
+@jit
+def _pusher(Hc: Any, theta: float, vx: float, vy: float, omega: float) -> tuple[float, float]:
+    """:meth:`passivebot.human.Pusher.force` along the heading, without noise or speed changes.
+
+    ``Hc`` = (speed, gain, max_force, heading_offset, feedforward, handle x, handle y).
+    """
+    a = theta + Hc[3]
+    ex, ey = math.cos(a), math.sin(a)
+    push_limit = math.sqrt(max(0.0, Hc[2] ** 2 - 0.0**2))
+    c, s = math.cos(theta), math.sin(theta)
+    rx, ry = c * Hc[5] - s * Hc[6], s * Hc[5] + c * Hc[6]
+    v_along = (vx - omega * ry) * ex + (vy + omega * rx) * ey
+    push = Hc[1] * (Hc[0] * 1.0 - v_along) + Hc[4]
+    m = min(max(push, 0.0), push_limit)
+    return m * ex + 0.0, m * ey + 0.0
+
+
+@jit
+def closed_loop(
+    i0: int, i1: int, n_steps: int, control_every: int, record_every: int, dt: float, finish_s: float,
+    attachments: Any, body_inertia: Any, wheel_jacobians: Any, object_mass: float, object_inertia: float,
+    handles: Any, rolling: Any, joint_damping: Any, joint: Any, damped: bool,
+    tau_max: Any, time_constant: float, fail_robot: Any, fail_wheel: Any, fail_zero: Any, fail_value: Any,
+    fail_start: Any, body_from_wheels: Any, encoder_counts: int, joint_counts: int,
+    q: Any, v: Any, levels: Any, torques: Any, angles: Any, ws: Any, odo: Any, energy: Any,
+    C: Any, P: Any, grid: Any, tables: Any, scratch: Any, last: Any, hints: Any, res: Any, feasible: Any,
+    commands: Any, Hc: Any, heading_offset: float, window: float, S: Any, work: Any, iwork: Any, guess: Any,
+    pending: Any,
+    r_t: Any, r_obj: Any, r_robot: Any, r_ws: Any, r_cmd: Any, r_tau: Any, r_force: Any, r_ke: Any,
+    r_work: Any, r_diss: Any, r_des: Any, r_prog: Any, r_pos: Any, r_lat: Any, r_virt: Any, r_brake: Any,
+    r_feas: Any, r_orient: Any, r_cfeas: Any,
+) -> tuple[int, int]:
+    """Plant steps ``i0 .. i1 - 1`` (or to the run's end); returns ``(code, next step index)``.
+
+    ``code``: :data:`RUNNING` (``i1`` reached), :data:`DONE` (the run ended: completed or
+    ``n_steps``; the last record is written), :data:`PLANT_STEP` (below), :data:`FALLBACK` (a
+    controller left a step to the reference code or a command left ``[0, tau_max]``: the caller
+    reruns the whole run in Python; the arrays then hold a partial run).
+
+    The plant state ``q, v, levels, torques, angles, ws, odo`` (``(n, k)`` and ``(n, 3)``
+    arrays) and ``energy`` (human work, brake, rolling, joint dissipation, J) are advanced in
+    place; so are the controllers' ``last`` (n, 3: last time, last joint reading, has one),
+    ``hints`` (arc-length hints, NaN: none), ``scratch``, ``res``, ``feasible`` and the held
+    ``commands``, and ``S``. ``work`` and ``iwork`` are the velocity step's scratch and
+    ``guess`` its warm start, kept from step to step (:func:`workspace`).
+
+    :data:`PLANT_STEP`: the compiled velocity step left step ``i`` to the reference
+    (:func:`passivebot._fast.brake_kernels.velocity_step_kernel`'s fallback); the brake levels
+    of the step are in ``levels`` and the human's force in ``pending``; the caller takes the
+    velocity step, applies it with :func:`integrate` and resumes at ``i + 1`` (with a cold
+    ``guess``).
+    """
+    n, k = levels.shape
+    N = q.shape[0]
+    nf = fail_robot.shape[0]
+    forces = np.zeros((1, 2))
+    flat_levels = np.empty(n * k)
+    out_v = np.empty(N)
+    out_imp = np.empty(n * k)
+    out_ws = np.empty(n * k)
+    out_vfree = np.empty(N)
+    out_stick = np.empty(n * k, dtype=np.bool_)
+    out_en = np.empty(6)
+    i = i0
+    while i < i1:
+        t = dt * i
+        control = i % control_every == 0
+        if control:
+            # Simulation.observations: the errors of this instant, then each robot's own step.
+            s, d, lat = _path_errors(P, grid, q[0], q[1], S[S_HINT], window)
+            S[S_HINT], S[S_NOW], S[S_DIST], S[S_LAT] = s, s, d, lat
+            for r in range(n):
+                jr = _quantise(q[3 + r] - q[2], joint_counts)
+                code = _control_step(C[r], P, grid, tables[r], odo[r], ws[r], jr, t, last[r, 0], last[r, 1],
+                                     last[r, 2] != 0.0, hints[r], scratch[r], res[r])
+                if code > 1:
+                    return FALLBACK, i
+                last[r, 0], last[r, 1], last[r, 2] = t, jr, 1.0
+                hints[r] = scratch[r, ck.E_S]
+                feasible[r] = code == 1
+                for w in range(k):
+                    c = res[r, w]
+                    if not (c >= 0.0 and c <= tau_max[r, w]):
+                        return FALLBACK, i  # Plant.check_commands decides (an error or a clip)
+                    commands[r, w] = c
+            nc = int(S[S_NCTRL])
+            for r in range(n):
+                r_cfeas[nc, r] = feasible[r]
+            S[S_NCTRL] = nc + 1
+            if S[S_NOW] >= finish_s:
+                S[S_COMPLETED], S[S_FINISH] = 1.0, t
+        completed = S[S_COMPLETED] != 0.0
+        fx, fy = _pusher(Hc, q[2], v[0], v[1], v[2])
+        if i % record_every == 0 or completed or i == n_steps:
+            if not control:
+                s, d, lat = _path_errors(P, grid, q[0], q[1], S[S_HINT], window)
+                S[S_NOW], S[S_DIST], S[S_LAT] = s, d, lat
+            _record(int(S[S_NREC]), t, q, v, ws, commands, torques, fx, fy, energy, S, P, heading_offset,
+                    attachments, body_inertia, wheel_jacobians, object_mass, object_inertia, handles, rolling,
+                    joint_damping, dt, res, feasible, r_t, r_obj, r_robot, r_ws, r_cmd, r_tau, r_force, r_ke,
+                    r_work, r_diss, r_des, r_prog, r_pos, r_lat, r_virt, r_brake, r_feas, r_orient)
+            S[S_NREC] += 1.0
+        if completed or i == n_steps:
+            return DONE, i
+        # Plant.step: brake_levels, then the velocity step and the integration.
+        lag = 0.0 if time_constant == 0.0 else -math.expm1(-dt / time_constant)
+        for r in range(n):
+            for w in range(k):
+                if time_constant == 0.0:
+                    levels[r, w] = commands[r, w]
+                else:
+                    levels[r, w] = levels[r, w] + lag * (commands[r, w] - levels[r, w])
+        for f in range(nf):
+            if t >= fail_start[f]:
+                levels[fail_robot[f], fail_wheel[f]] = 0.0 if fail_zero[f] else fail_value[f]
+        for r in range(n):
+            for w in range(k):
+                flat_levels[r * k + w] = levels[r, w]
+        forces[0, 0], forces[0, 1] = fx, fy
+        status = _velocity_step(q, v, flat_levels, forces, dt, attachments, body_inertia, wheel_jacobians,
+                                object_mass, object_inertia, handles, rolling, joint_damping, joint, damped, out_v,
+                                out_vfree, out_imp, out_ws, out_stick, out_en, work, iwork, guess)
+        if status != 0:
+            pending[0], pending[1] = fx, fy
+            return PLANT_STEP, i  # the caller takes this plant step by the reference and resumes at i + 1
+        integrate(dt, out_v, out_imp, out_ws, out_en, q, v, torques, angles, ws, odo, energy, body_from_wheels,
+                  encoder_counts)
+        i += 1
+    return RUNNING, i
+
+
+@jit
+def integrate(
+    dt: float, vp: Any, impulses: Any, speeds: Any, energies: Any, q: Any, v: Any, torques: Any, angles: Any,
+    ws: Any, odo: Any, energy: Any, body_from_wheels: Any, encoder_counts: int,
+) -> None:
+    """The rest of :meth:`Plant.step <passivebot.plant.Plant.step>` after its velocity step, in place.
+
+    ``q += dt v+``, ``v = v+``, torques ``lambda / dt``, wheel angles and speeds, odometry
+    (:meth:`OdometryModel.update <passivebot.plant.sensors.OdometryModel.update>`:
+    :func:`~passivebot._fast.plant_kernels.odometry_step`'s arithmetic from the encoder
+    increments) and the cumulative energies from the step's ``energies`` (the six of
+    :class:`~passivebot.plant.stepper.StepOutput`).
+    """
+    n, k = ws.shape
+    for r in range(n):
+        d0 = d1 = d2 = 0.0
+        for w in range(k):
+            after = angles[r, w] + dt * speeds[r * k + w]
+            if encoder_counts == 0:
+                dphi = after - angles[r, w]
+            else:
+                dphi = _quantise(after, encoder_counts) - _quantise(angles[r, w], encoder_counts)
+            d0 += body_from_wheels[r, 0, w] * dphi
+            d1 += body_from_wheels[r, 1, w] * dphi
+            d2 += body_from_wheels[r, 2, w] * dphi
+            angles[r, w] = after
+            ws[r, w] = speeds[r * k + w]
+            torques[r, w] = impulses[r * k + w] / dt
+        mid = odo[r, 2] + 0.5 * d2
+        c, sn = math.cos(mid), math.sin(mid)
+        odo[r, 0] += c * d0 - sn * d1
+        odo[r, 1] += sn * d0 + c * d1
+        odo[r, 2] += d2
+    for j in range(q.shape[0]):
+        q[j] = q[j] + dt * vp[j]
+        v[j] = vp[j]
+    energy[0] = energy[0] + energies[2]
+    energy[1] = energy[1] + energies[3]
+    energy[2] = energy[2] + energies[4]
+    energy[3] = energy[3] + energies[5]
+
+
+@jit
+def _record(
+    row: int, t: float, q: Any, v: Any, ws: Any, commands: Any, torques: Any, fx: float, fy: float, energy: Any,
+    S: Any, P: Any, heading_offset: float, attachments: Any, body_inertia: Any, wheel_jacobians: Any,
+    object_mass: float, object_inertia: float, handles: Any, rolling: Any, joint_damping: Any, dt: float,
+    res: Any, feasible: Any, r_t: Any, r_obj: Any, r_robot: Any, r_ws: Any, r_cmd: Any, r_tau: Any, r_force: Any,
+    r_ke: Any, r_work: Any, r_diss: Any, r_des: Any, r_prog: Any, r_pos: Any, r_lat: Any, r_virt: Any,
+    r_brake: Any, r_feas: Any, r_orient: Any,
+) -> None:
+    """One sample of every :data:`passivebot.sim._RECORDED` column (``Simulation._record``)."""
+    n, k = ws.shape
+    N = q.shape[0]
+    r_t[row] = t
+    for j in range(3):
+        r_obj[row, j] = q[j]
+    c, s = math.cos(q[2]), math.sin(q[2])
+    for r in range(n):  # PlantModel.robot_poses
+        r_robot[row, r, 0] = q[0] + c * attachments[r, 0] - s * attachments[r, 1]
+        r_robot[row, r, 1] = q[1] + s * attachments[r, 0] + c * attachments[r, 1]
+        r_robot[row, r, 2] = q[3 + r]
+        for w in range(k):
+            r_ws[row, r, w] = ws[r, w]
+            r_cmd[row, r, w] = commands[r, w]
+            r_tau[row, r, w] = torques[r, w]
+        r_virt[row, r, 0], r_virt[row, r, 1] = res[r, 3], res[r, 4]
+        r_brake[row, r, 0], r_brake[row, r, 1] = res[r, 5], res[r, 6]
+        r_feas[row, r] = feasible[r]
+    r_force[row, 0], r_force[row, 1] = fx, fy
+    M, _A, _W, _Qh, _rhs = step_matrices(q, v, attachments, body_inertia, wheel_jacobians, object_mass,
+                                         object_inertia, handles, np.zeros((handles.shape[0], 2)), rolling,
+                                         joint_damping, dt, False)
+    ke = 0.0
+    for a in range(N):
+        acc = 0.0
+        for b in range(N):
+            acc += 0.5 * v[b] * M[b, a]
+        ke += acc * v[a]
+    r_ke[row] = ke
+    r_work[row] = energy[0]
+    r_diss[row] = energy[1] + energy[2] + energy[3]
+    x, y, _tx, _ty, h, _kappa = ck._path_at(P, S[S_NOW])
+    r_des[row, 0], r_des[row, 1], r_des[row, 2] = x, y, h + heading_offset
+    r_prog[row] = S[S_NOW]
+    r_pos[row] = S[S_DIST]
+    r_lat[row] = S[S_LAT]
+    r_orient[row] = _wrap_angle(q[2] - (h + heading_offset))

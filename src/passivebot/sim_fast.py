@@ -1,0 +1,205 @@
+"""The compiled closed loop of :func:`passivebot.sim.simulate` (numba, the ``fast`` extra).
+
+:func:`run_compiled` runs a whole :class:`~passivebot.sim.Simulation` in
+:func:`passivebot._fast.loop_kernels.closed_loop` and leaves the simulation done, with its
+recorder filled, so that :meth:`Simulation.finish <passivebot.sim.Simulation.finish>` builds
+the same :class:`~passivebot.result.Result` as the Python loop. The robots still run apart:
+each has its own compiled control step with its own constants and state, fed only its own
+observation; the loop only saves the Python calls between them.
+
+It covers the common case and declines (returns False, nothing changed) otherwise, so the
+Python loop, which stays the reference, runs:
+
+* numba enabled, and every controller covered by :func:`passivebot.control.fast_step.build`
+  (``distributed`` or ``capacity`` on a path of lines and arcs, a constant heading offset,
+  no diagnosed fault);
+* a :class:`~passivebot.human.Pusher` pushing along the heading, with no force noise and
+  no speed variation;
+* sensors without noise or dropout (encoder quantisation, the odometry radius error, brake
+  lag and failed brakes are all covered).
+
+A step the compiled code leaves to the reference (a controller's fallback, a command outside
+``[0, tau_max]``, a brake step the compiled solver does not finish) makes the whole run start
+again in Python, so a result never mixes the two. The agreement with the Python loop is to
+rounding (``tests/test_sim_fast.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from passivebot.control.controllers import RobotController
+    from passivebot.sim import Simulation
+
+__all__ = ["run_compiled"]
+
+FloatArray = NDArray[np.float64]
+
+#: Plant steps per call of the kernel when progress is reported (about 1 % of the run).
+_CHUNKS = 100
+
+
+def _controllers_packed(sim: Simulation, controllers: list[RobotController]) -> tuple[Any, ...] | None:
+    """Stacked constants, path, tables and scratch of the robots' compiled steps; None if any is not covered."""
+    from passivebot.control.fast_step import build
+
+    steps = [build(c) for c in controllers]
+    if any(s is None for s in steps):
+        return None
+    first = steps[0]
+    assert first is not None
+    if any(s.fault_at != math.inf or not np.array_equal(s.path, first.path) for s in steps if s is not None):
+        return None
+    consts = np.stack([s.consts for s in steps if s is not None])
+    tables = np.stack([s.table for s in steps if s is not None])
+    scratch = np.stack([s.scratch for s in steps if s is not None])
+    return consts, first.path, first.grid, tables, scratch
+
+
+def _human_packed(sim: Simulation) -> FloatArray | None:
+    """The pusher's constants (speed, gain, max force, heading offset, feedforward, handle); None if not covered."""
+    from passivebot.human import Pusher
+
+    h = sim.human
+    if type(h) is not Pusher or h.direction != "heading" or h.noise.std != 0.0 or h.speed_variation.fraction != 0.0:
+        return None
+    hx, hy = (float(x) for x in h.handle)
+    return np.array([h.speed, h.gain, h.max_force, h.heading_offset, h.feedforward, hx, hy])
+
+
+def _plan_heading_offset(sim: Simulation) -> float | None:
+    from passivebot.path import OrientationProfile
+
+    o = sim.plan.orientation
+    if o is None:
+        return 0.0
+    if type(o) is OrientationProfile and o.mode in ("tangent", "offset"):
+        return o.offset if o.mode == "offset" else 0.0
+    return None
+
+
+def run_compiled(
+    sim: Simulation, controllers: list[RobotController], progress: Callable[[float], None] | None = None
+) -> bool:
+    """Run ``sim`` to its end in the compiled loop; False (``sim`` untouched) if it is not covered.
+
+    Parameters
+    ----------
+    sim : Simulation
+        Freshly built (no step taken).
+    controllers : list of RobotController
+        One per robot, reset; they are not stepped (the loop runs their compiled steps on
+        state of its own), so after a False they start the Python loop fresh.
+    progress : callable, optional
+        As for :func:`passivebot.sim.simulate`.
+    """
+    import passivebot._fast as fast
+
+    if not fast.ENABLED or sim.step_index != 0 or sim.done:
+        return False
+    p = sim.params
+    sens = p.sensors
+    if (
+        sens.wheel_speed_noise > 0.0
+        or sens.joint_angle_noise > 0.0
+        or sens.odometry_increment_noise > 0.0
+        or sens.encoder_dropout > 0.0
+        or p.n_wheels != 3
+    ):
+        return False
+    human = _human_packed(sim)
+    offset = _plan_heading_offset(sim)
+    packed = _controllers_packed(sim, controllers) if human is not None and offset is not None else None
+    if packed is None or human is None or offset is None:
+        return False
+    from passivebot._fast import loop_kernels as lk
+    from passivebot._fast.brake_kernels import NO_GUESS
+    from passivebot.path import DEFAULT_WINDOW
+    from passivebot.plant.stepper import velocity_step
+
+    consts, path, grid, tables, scratch = packed
+    model, state = sim.plant.model, sim.state
+    n, k = p.n_robots, p.n_wheels
+    fails = p.brake_failures
+    fail_robot = np.array([f.robot for f in fails], dtype=np.int64)
+    fail_wheel = np.array([f.wheel for f in fails], dtype=np.int64)
+    fail_zero = np.array([f.mode == "stuck_zero" for f in fails], dtype=np.bool_)
+    fail_value = np.array([f.value for f in fails], dtype=float)
+    fail_start = np.array([f.start_time for f in fails], dtype=float)
+    q, v = np.array(state.q), np.array(state.v)
+    levels, torques = np.array(state.brake_levels), np.array(state.torques)
+    angles, ws, odo = np.array(state.wheel_angles), np.array(state.wheel_speeds), np.array(state.odometry)
+    energy = np.array([state.human_work, state.brake_dissipation, state.rolling_dissipation, state.joint_dissipation])
+    last = np.zeros((n, 3))
+    hints = np.full(n, math.nan)
+    res = np.zeros((n, 9))
+    feasible = np.zeros(n, dtype=np.bool_)
+    commands = np.zeros((n, k))
+    S = np.zeros(lk.S_SIZE)
+    S[lk.S_HINT] = math.nan
+    work, iwork, guess = lk.workspace(n, k)
+    pending = np.zeros(2)
+    rows = sim.n_steps // sim.record_every + 2
+    rec = {
+        "t": np.empty(rows), "object_pose": np.empty((rows, 3)), "robot_pose": np.empty((rows, n, 3)),
+        "wheel_speeds": np.empty((rows, n, k)), "brake_commands": np.empty((rows, n, k)),
+        "brake_torques": np.empty((rows, n, k)), "human_force": np.empty((rows, 2)), "kinetic_energy": np.empty(rows),
+        "human_work": np.empty(rows), "dissipation": np.empty(rows), "desired_pose": np.empty((rows, 3)),
+        "progress": np.empty(rows), "position_error": np.empty(rows), "lateral_error": np.empty(rows),
+        "virtual_force": np.empty((rows, n, 2)), "brake_force": np.empty((rows, n, 2)),
+        "feasible": np.empty((rows, n), dtype=np.bool_),
+        "orientation_error": np.empty(rows),
+    }
+    cfeas = np.empty((sim.n_steps // sim.control_every + 2, n), dtype=np.bool_)
+    tau_max = np.ascontiguousarray(p.max_brake_torques, dtype=float)
+    bfw = np.ascontiguousarray(sim.plant._odo.body_from_wheels)
+    chunk = sim.n_steps + 1 if progress is None else max(1, sim.n_steps // _CHUNKS)
+    i, code = 0, lk.RUNNING
+    while code == lk.RUNNING:
+        code, i = lk.closed_loop(
+            i, min(i + chunk, sim.n_steps + 1), sim.n_steps, sim.control_every, sim.record_every, p.dt, sim._finish_s,
+            model.s, model.body_inertia, model.wheel_jacobians, model.object_mass, model.object_inertia,
+            model.handles, model.rolling, model.joint_damping, model.joint, model.has_damping,
+            tau_max, p.brake_time_constant, fail_robot, fail_wheel, fail_zero, fail_value, fail_start, bfw,
+            sens.encoder_counts, sens.joint_encoder_counts,
+            q, v, levels, torques, angles, ws, odo, energy,
+            consts, path, grid, tables, scratch, last, hints, res, feasible, commands, human, offset,
+            DEFAULT_WINDOW, S, work, iwork, guess, pending,
+            rec["t"], rec["object_pose"], rec["robot_pose"], rec["wheel_speeds"], rec["brake_commands"],
+            rec["brake_torques"], rec["human_force"], rec["kinetic_energy"], rec["human_work"], rec["dissipation"],
+            rec["desired_pose"], rec["progress"], rec["position_error"], rec["lateral_error"],
+            rec["virtual_force"], rec["brake_force"], rec["feasible"],
+            rec["orientation_error"], cfeas,
+        )
+        if code == lk.PLANT_STEP:
+            # The compiled brake step left this step to the reference solver (daqp): take it
+            # here, on the loop's own state, and go on compiled from the next step.
+            out = velocity_step(model, q, v, levels, pending.reshape(1, 2), p.dt)
+            energies = np.array([out.metric_energy_free, out.metric_energy_post, out.human_work,
+                                 out.brake_dissipation, out.rolling_dissipation, out.joint_dissipation])
+            lk.integrate(p.dt, out.velocity, out.impulses, out.wheel_speeds, energies, q, v, torques, angles, ws,
+                         odo, energy, bfw, sens.encoder_counts)
+            guess[:] = NO_GUESS  # the next compiled step starts cold
+            i, code = i + 1, lk.RUNNING
+            continue
+        if code == lk.RUNNING and progress is not None:
+            progress(i / sim.n_steps)
+    if code != lk.DONE:
+        return False
+    n_rec, n_ctrl = int(S[lk.S_NREC]), int(S[lk.S_NCTRL])
+    for val in (*rec.values(), cfeas):  # trim in place (realloc), as the recorder does
+        val.resize((n_rec if val is not cfeas else n_ctrl, *val.shape[1:]), refcheck=False)
+    sim._adopt_records(rec, cfeas)
+    completed = S[lk.S_COMPLETED] != 0.0
+    sim._end_compiled(i, completed, float(S[lk.S_FINISH]) if completed else None, float(S[lk.S_NOW]),
+                      float(S[lk.S_DIST]), float(S[lk.S_LAT]), float(S[lk.S_HINT]), q, v, levels, torques,
+                      angles, ws, odo, energy)
+    if progress is not None:
+        progress(1.0)
+    return True

@@ -1,0 +1,242 @@
+"""The compiled closed loop (``passivebot.sim_fast``) gives the Python loop's results.
+
+The Python loop of :func:`passivebot.sim.simulate` (``compiled=False``) is the reference. The
+two do the same arithmetic except where the reference hands small products to BLAS (``@``,
+which may fuse a multiply and an add) and where the compiled brake solver and daqp reach the
+same stick/slip partition through different roundings. Over a closed-loop run these 1e-15
+differences stay below about 1e-10. The tolerance here is 1e-8 of each column's scale: a
+wrong sign, index or step would be of order 1.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+import passivebot._fast as fast
+import passivebot.sim_fast as sim_fast
+from passivebot.scenario import load_scenario
+from passivebot.sim import Simulation, simulate, wrap_angle
+
+needs_numba = pytest.mark.skipif(not fast.ENABLED, reason="numba absent or disabled (PASSIVEBOT_NO_NUMBA)")
+
+COLUMNS = (
+    "t", "object_pose", "robot_pose", "wheel_speeds", "brake_commands", "brake_torques", "human_force",
+    "kinetic_energy", "human_work", "dissipation", "desired_pose", "progress", "position_error", "lateral_error",
+    "orientation_error", "virtual_force", "brake_force", "assist_force",
+)
+ATOL = 1e-8
+
+
+def _reference(monkeypatch: pytest.MonkeyPatch, scenario: Any, controller: str | None = None) -> Any:
+    return simulate(scenario, controller, compiled=False)
+
+
+def _used(monkeypatch: pytest.MonkeyPatch) -> list[bool]:
+    calls: list[bool] = []
+    original = sim_fast.run_compiled
+
+    def spy(*args: Any, **kwargs: Any) -> bool:
+        calls.append(original(*args, **kwargs))
+        return calls[-1]
+
+    monkeypatch.setattr(sim_fast, "run_compiled", spy)
+    return calls
+
+
+def _assert_same(ref: Any, new: Any) -> None:
+    for key in COLUMNS:
+        a, b = np.asarray(getattr(ref, key)), np.asarray(getattr(new, key))
+        assert a.shape == b.shape, key
+        scale = 1.0 + float(np.max(np.abs(a))) if a.size else 1.0
+        np.testing.assert_allclose(b, a, rtol=0.0, atol=ATOL * scale, err_msg=key)
+    np.testing.assert_array_equal(new.feasible, ref.feasible)
+    np.testing.assert_array_equal(new.control_feasible, ref.control_feasible)
+    for key, value in ref.metrics.items():
+        other = new.metrics[key]
+        if isinstance(value, float) and isinstance(other, float):
+            assert other == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        else:
+            assert other == value, key
+
+
+@needs_numba
+@pytest.mark.parametrize(
+    ("name", "controller"),
+    [("paper", "distributed"), ("paper", "capacity"), ("paper-inline", "capacity"), ("three-robots", "distributed")],
+)
+def test_compiled_loop_matches_python_loop(monkeypatch: pytest.MonkeyPatch, name: str, controller: str) -> None:
+    sc = load_scenario(name).with_overrides({"duration": 8.0})
+    ref = _reference(monkeypatch, sc, controller)
+    calls = _used(monkeypatch)
+    new = simulate(sc, controller)
+    assert calls == [True]
+    _assert_same(ref, new)
+
+
+@needs_numba
+def test_compiled_loop_whole_paper_run_finishes_identically(monkeypatch: pytest.MonkeyPatch) -> None:
+    sc = load_scenario("paper")
+    ref = _reference(monkeypatch, sc)
+    calls = _used(monkeypatch)
+    new = simulate(sc)
+    assert calls == [True]
+    assert new.metrics["completed"] and new.metrics["time_to_finish_s"] == ref.metrics["time_to_finish_s"]
+    _assert_same(ref, new)
+
+
+@needs_numba
+def test_compiled_loop_covers_lag_failures_quantisation_and_drift(monkeypatch: pytest.MonkeyPatch) -> None:
+    sc = load_scenario("paper").with_overrides({
+        "duration": 6.0,
+        "brakes": {"lag": 0.03, "faults": [
+            {"robot": 0, "wheel": 1, "mode": "stuck_value", "value": 1.5, "at": 1.0, "diagnosed": False},
+            {"robot": 1, "wheel": 2, "mode": "stuck_zero", "at": 2.5, "diagnosed": False},
+        ]},
+        "sensors": {"encoder_counts": 4096, "joint_encoder_counts": 2048, "odometry_radius_error": 0.02},
+    })
+    ref = _reference(monkeypatch, sc, "capacity")
+    calls = _used(monkeypatch)
+    new = simulate(sc, "capacity")
+    assert calls == [True]
+    _assert_same(ref, new)
+    # The faults are in the loop: the stuck brake's torque is bounded by its stuck level.
+    t = np.asarray(new.t)
+    assert np.all(np.abs(np.asarray(new.brake_torques)[t > 1.0 + 0.01, 0, 1]) <= 1.5 + 1e-9)
+    assert np.all(np.asarray(new.brake_torques)[t > 2.5 + 0.01, 1, 2] == 0.0)
+
+
+@needs_numba
+def test_many_robots_holding_the_object_are_solved_compiled(monkeypatch: pytest.MonkeyPatch) -> None:
+    """16 robots hold the object at rest: the brake QP's objective is ~1e-12, which an absolute
+    progress test took for cycling (every plant step then went to daqp in Python)."""
+    from passivebot._fast import loop_kernels as lk
+
+    ang = [2 * math.pi * i / 16 + 0.5 * math.pi for i in range(16)]
+    sc = load_scenario("paper").with_overrides({
+        "duration": 0.2,
+        "path": {"kind": "loop"},
+        "robots": [{"attachment": [0.5 * math.cos(a), 0.25 * math.sin(a)]} for a in ang],
+    })
+    ref = _reference(monkeypatch, sc)
+    codes: list[int] = []
+    real = lk.closed_loop
+
+    def spy(*args: Any) -> tuple[int, int]:
+        out = real(*args)
+        codes.append(out[0])
+        return out
+
+    monkeypatch.setattr(lk, "closed_loop", spy)
+    new = simulate(sc)
+    assert codes == [lk.DONE]  # one call: no step left to the reference
+    _assert_same(ref, new)
+
+
+@needs_numba
+def test_final_state_is_the_python_loops(monkeypatch: pytest.MonkeyPatch) -> None:
+    sc = load_scenario("paper").with_overrides({"duration": 2.0})
+    with monkeypatch.context() as m:
+        m.setattr(sim_fast, "run_compiled", lambda *a, **k: False)
+        ref = Simulation(sc)
+        from passivebot.control import make_controller
+
+        ctrls = [make_controller(ref.controller, ref.plan, j) for j in range(ref.n_robots)]
+        for c in ctrls:
+            c.reset()
+        while not ref.done:
+            if ref.control_due:
+                ref.apply([c.step(o) for c, o in zip(ctrls, ref.observations(), strict=True)])
+            ref.advance()
+    new = Simulation(sc)
+    ctrls = [make_controller(new.controller, new.plan, j) for j in range(new.n_robots)]
+    for c in ctrls:
+        c.reset()
+    assert sim_fast.run_compiled(new, ctrls)
+    assert new.done and new.step_index == ref.step_index and new.completed == ref.completed
+    for key in ("q", "v", "brake_levels", "torques", "wheel_angles", "wheel_speeds", "odometry"):
+        np.testing.assert_allclose(getattr(new.state, key), getattr(ref.state, key), rtol=0, atol=1e-9, err_msg=key)
+    assert new.state.t == ref.state.t and new.state.step_count == ref.state.step_count
+    assert new.state.human_work == pytest.approx(ref.state.human_work, rel=1e-10)
+    assert new.state.dissipation == pytest.approx(ref.state.dissipation, rel=1e-10)
+    assert new.finish().metrics["rms_orientation_error_deg"] == pytest.approx(
+        ref.finish().metrics["rms_orientation_error_deg"], rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"sensors": {"wheel_speed_noise_std": 0.01}},
+        {"sensors": {"encoder_dropout": 0.05}},
+        {"human": {"model": "pusher", "speed": 0.3, "gain": 150.0, "max_force": 60.0, "noise": {"std": 1.0}}},
+        {"human": {"model": "steering", "speed": 0.3, "gain": 150.0, "max_force": 60.0}},
+        {"controller": {"name": "nondistributed"}},
+    ],
+)
+def test_uncovered_cases_are_declined_and_left_untouched(overrides: dict[str, Any]) -> None:
+    sc = load_scenario("paper").with_overrides({"duration": 0.1, **overrides})
+    sim = Simulation(sc)
+    from passivebot.control import make_controller
+
+    ctrls = [make_controller(sim.controller, sim.plan, j) for j in range(sim.n_robots)]
+    q0 = np.array(sim.state.q)
+    assert sim_fast.run_compiled(sim, ctrls) is False
+    assert sim.step_index == 0 and not sim.done and np.array_equal(sim.state.q, q0)
+    assert len(sim._rec["t"]) == 0
+
+
+@needs_numba
+def test_a_step_left_to_the_reference_reruns_the_whole_run_in_python(monkeypatch: pytest.MonkeyPatch) -> None:
+    from passivebot._fast import loop_kernels as lk
+
+    sc = load_scenario("paper").with_overrides({"duration": 1.0})
+    ref = _reference(monkeypatch, sc)
+    real = lk.closed_loop
+
+    def fails_half_way(i0: int, i1: int, *args: Any) -> tuple[int, int]:
+        code, i = real(i0, min(i1, 400), *args)
+        return (lk.FALLBACK, i) if i >= 400 else (code, i)
+
+    monkeypatch.setattr(lk, "closed_loop", fails_half_way)
+    calls = _used(monkeypatch)
+    new = simulate(sc)
+    assert calls == [False]
+    for key in COLUMNS:  # the Python loop alone: bit for bit
+        np.testing.assert_array_equal(getattr(new, key), getattr(ref, key), err_msg=key)
+
+
+@needs_numba
+def test_progress_is_reported_in_order_up_to_one() -> None:
+    seen: list[float] = []
+    simulate(load_scenario("paper").with_overrides({"duration": 1.0}), progress=seen.append)
+    assert seen[-1] == 1.0 and len(seen) >= 50
+    assert all(a <= b for a, b in itertools.pairwise(seen))
+
+
+def test_compiled_must_be_a_bool() -> None:
+    with pytest.raises(TypeError, match=r"^compiled: must be a bool, got 'yes'$"):
+        simulate(load_scenario("paper"), compiled="yes")  # type: ignore[arg-type]
+
+
+@needs_numba
+def test_compiled_false_runs_the_python_loop(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls = _used(monkeypatch)
+    simulate(load_scenario("paper").with_overrides({"duration": 0.05}), compiled=False)
+    assert calls == []
+
+
+def test_wrap_angle_kernel_is_wrap_angle_bit_for_bit() -> None:
+    from passivebot._fast.loop_kernels import _wrap_angle
+
+    rng = np.random.default_rng(3)
+    values = [0.0, -0.0, math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 2 * math.pi, 1e300, -1e-300, 5e15,
+              math.nextafter(math.pi, 0.0), math.nextafter(-math.pi, -4.0), *rng.normal(0.0, 20.0, 2000),
+              *(k * math.pi for k in range(-50, 51)), *(k * 0.5 * math.pi for k in range(-40, 41))]
+    for x in values:
+        a, b = _wrap_angle(float(x)), wrap_angle(float(x))
+        assert a == b and math.copysign(1.0, a) == math.copysign(1.0, b), x
+    assert math.isnan(_wrap_angle(math.nan)) and math.isnan(_wrap_angle(math.inf))
