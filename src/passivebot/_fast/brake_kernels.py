@@ -386,7 +386,7 @@ def box_qp(
         # (measured: 16 robots, all 48 wheels held, 17 iterations to daqp's own partition). The
         # answer does not depend on the path (it is kept only if it passes the KKT test), so
         # this guard only bounds the work of a real cycle.
-        if fval - best <= PROGRESS_TOL * abs(best):
+        if best > -math.inf and fval - best <= PROGRESS_TOL * abs(best):
             cycles += 1
             if cycles > CYCLE_TOL + m:
                 return FALLBACK, it  # daqp would reorder and refactorise here
