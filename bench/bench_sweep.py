@@ -28,7 +28,8 @@ import json, sys, tempfile, time
 from passivebot.scenario import load_scenario
 from passivebot.sweep import build_cases, parse_param, run_sweep
 workers, speeds, durations = int(sys.argv[1]), sys.argv[2], sys.argv[3]
-data = load_scenario("paper").with_overrides({"path": {"kind": "loop", "width": 60.0, "height": 40.0}}).model_dump(mode="json")
+loop = {"path": {"kind": "loop", "width": 60.0, "height": 40.0}}
+data = load_scenario("paper").with_overrides(loop).model_dump(mode="json")
 params = [parse_param(f"human.speed={speeds}"), parse_param(f"duration={durations}")]
 cases = build_cases(data, params, ["distributed"])
 with tempfile.TemporaryDirectory() as out:

@@ -139,6 +139,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 
 
 def moment_arm(r_re: ArrayLike) -> FloatArray:
@@ -259,11 +260,17 @@ def fault_compensation(
     unable = np.asarray(_cannot_generate(v, f, eps), dtype=bool)
     counted = failed & ~unable
     missing = float(np.sum(np.einsum("ij,ij->i", f, p)[counted]))
+    return _share_missing(missing, p, failed, unable)
+
+
+def _share_missing(missing: float, p: FloatArray, failed: BoolArray, unable: BoolArray) -> FloatArray:
+    """The moment ``missing`` shared like ``N_un`` (eqs. 22–23) by the robots that can take it:
+    neither failed nor unable (eq. 18), with a non-zero moment arm; each along its ``p / |p|``."""
     arm = np.linalg.norm(p, axis=-1)
     takes = ~failed & ~unable & (arm > 0.0)
     total = float(arm[takes].sum())
     if missing == 0.0 or total == 0.0:
-        return np.zeros((n, 2))
+        return np.zeros((p.shape[0], 2))
     unit = p / np.where(arm > 0.0, arm, 1.0)[..., None]
     return np.asarray(np.where(takes[..., None], (missing / total) * unit, 0.0))
 
@@ -638,13 +645,7 @@ class CapacityController(RobotController):
             k = int(np.argmin(costs))
             q = _object_frame(est.heading, best[k]) if math.isfinite(float(costs[k])) else np.zeros(2)
             missing += float((fj - q) @ p[j])
-        arm = np.linalg.norm(p, axis=-1)
-        takes = ~failed & ~unable & (arm > 0.0)
-        total = float(arm[takes].sum())
-        if missing == 0.0 or total == 0.0:
-            return np.zeros((n, 2))
-        unit = p / np.where(arm > 0.0, arm, 1.0)[..., None]
-        return np.asarray(np.where(takes[..., None], (missing / total) * unit, 0.0))
+        return _share_missing(missing, p, failed, unable)
 
     def brake_target(self, force_robot: FloatArray, obs: RobotObservation, est: ObjectEstimate) -> FloatArray:
         """Keep the planned moment on the exact polygon of this robot's current motion."""
