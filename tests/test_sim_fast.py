@@ -16,10 +16,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import passivebot._fast as fast
 import passivebot.sim_fast as sim_fast
-from passivebot.scenario import load_scenario
+from passivebot.scenario import Scenario, load_scenario, scenario_from_dict
 from passivebot.sim import Simulation, simulate, wrap_angle
 
 needs_numba = pytest.mark.skipif(not fast.ENABLED, reason="numba absent or disabled (PASSIVEBOT_NO_NUMBA)")
@@ -240,3 +242,68 @@ def test_wrap_angle_kernel_is_wrap_angle_bit_for_bit() -> None:
         a, b = _wrap_angle(float(x)), wrap_angle(float(x))
         assert a == b and math.copysign(1.0, a) == math.copysign(1.0, b), x
     assert math.isnan(_wrap_angle(math.nan)) and math.isnan(_wrap_angle(math.inf))
+
+
+@st.composite
+def covered_scenarios(draw: st.DrawFn) -> Scenario:
+    """Random scenarios inside what the compiled loop covers (PRP robots, a noiseless pusher,
+    ``distributed`` or ``capacity``), with lag, undiagnosed failed brakes, quantised encoders
+    and odometry drift; recorded at every plant step."""
+    n = draw(st.integers(1, 5))
+    fl = st.floats
+    length, width = draw(fl(0.4, 2.5)), draw(fl(0.3, 1.0))
+    robots = [
+        {
+            "attachment": [draw(fl(-length / 2, length / 2)), draw(fl(-width / 2, width / 2))],
+            "mass": draw(fl(2.0, 30.0)),
+            "initial_yaw_deg": draw(fl(-180.0, 180.0)),
+        }
+        for _ in range(n)
+    ]
+    dt = draw(st.sampled_from([0.002, 0.004, 0.005]))
+    faults = [
+        {"robot": draw(st.integers(0, n - 1)), "wheel": draw(st.integers(0, 2)),
+         "mode": draw(st.sampled_from(["stuck_zero", "stuck_value"])), "value": draw(fl(0.0, 2.0)),
+         "at": draw(fl(0.0, 0.3)), "diagnosed": False}
+        for _ in range(draw(st.integers(0, 2)))
+    ]
+    data = {
+        "name": "compiled-case",
+        "robots": robots,
+        "object": {"mass": draw(fl(5.0, 60.0)), "size": [length, width]},
+        "human": {"model": "pusher", "handle": [draw(fl(-length / 2, length / 2)), 0.0],
+                  "speed": draw(fl(0.0, 0.8)), "gain": draw(fl(20.0, 200.0)), "max_force": draw(fl(10.0, 100.0))},
+        "path": draw(st.sampled_from([{"kind": "paper"}, {"kind": "loop"},
+                                      {"kind": "line", "length": 2.0, "heading_deg": 30.0}])),
+        "controller": {"name": draw(st.sampled_from(["distributed", "capacity"])), "kp": draw(fl(50.0, 400.0)),
+                       "kd": draw(fl(0.0, 150.0))},
+        "dt": dt,
+        "control_period": dt * draw(st.sampled_from([1, 2, 5])),
+        "record_rate": 1.0 / dt,
+        "duration": draw(st.sampled_from([0.3, 0.6])),
+        "sensors": {"encoder_counts": draw(st.sampled_from([0, 4096])),
+                    "odometry_radius_error": draw(fl(-0.05, 0.05))},
+        "brakes": {"lag": draw(st.sampled_from([0.0, 0.02])), "faults": faults},
+        "initial_offset": {"position": [0.0, draw(fl(-0.1, 0.1))], "heading_deg": draw(fl(-10.0, 10.0))},
+    }
+    return scenario_from_dict(data)
+
+
+@needs_numba
+@settings(max_examples=40, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(scenario=covered_scenarios())
+def test_random_covered_scenarios_match_the_python_loop_and_keep_the_brakes_passive(
+    monkeypatch: pytest.MonkeyPatch, scenario: Scenario
+) -> None:
+    ref = simulate(scenario, compiled=False)
+    calls = _used(monkeypatch)
+    new = simulate(scenario)
+    monkeypatch.undo()
+    assert calls == [True]
+    _assert_same(ref, new)
+    # Every recorded step of the compiled run: the brakes never push and stay in their bounds.
+    tau, w = np.asarray(new.brake_torques), np.asarray(new.wheel_speeds)
+    assert np.all(np.isfinite(tau)) and np.all(np.isfinite(w))
+    assert np.all(tau * w <= 1e-9)
+    assert np.all(np.abs(tau) <= np.asarray(new.max_brake_torque)[None, :, None] + 1e-9)
