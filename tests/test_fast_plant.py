@@ -347,3 +347,17 @@ def test_the_old_tolerance_let_stuck_wheels_exceed_their_brake() -> None:
     # brake's bound; with PRIMAL_TOL every stuck wheel is strictly inside it (the closest at -0.011 %).
     assert worst_old > 0.01
     assert worst_new < 0.0 and worst_kernel < 0.0
+
+
+@pytest.mark.parametrize("n", [1, 2, 5])
+def test_kinetic_energy_kernel_is_the_mass_matrix_form(n: int) -> None:
+    """The closed loop's recorded ``T`` (no mass matrix formed) against ``½ v^T M(q) v``."""
+    from passivebot._fast.plant_kernels import kinetic_energy
+
+    m = _plant(n).model
+    rng = np.random.default_rng(n)
+    for _ in range(50):
+        q, v = rng.normal(0.0, 2.0, n + 3), rng.normal(0.0, 1.0, n + 3)
+        got = kinetic_energy(q, v, m.s, m.body_inertia, m.object_mass, m.object_inertia)
+        assert got == pytest.approx(m.kinetic_energy(q, v), rel=1e-13)
+        assert kinetic_energy.py_func(q, v, m.s, m.body_inertia, m.object_mass, m.object_inertia) == got

@@ -4,8 +4,9 @@ The Python loop of :func:`passivebot.sim.simulate` (``compiled=False``) is the r
 two do the same arithmetic except where the reference hands small products to BLAS (``@``,
 which may fuse a multiply and an add) and where the compiled brake solver and daqp reach the
 same stick/slip partition through different roundings. Over a closed-loop run these 1e-15
-differences stay below about 1e-10. The tolerance here is 1e-8 of each column's scale: a
-wrong sign, index or step would be of order 1.
+differences stay below about 1e-10. The tolerance here is 1e-8 of each column's scale (1e-6
+for the brake torques, whose held-wheel values are not unique): a wrong sign, index or step
+would be of order 1.
 """
 
 from __future__ import annotations
@@ -32,6 +33,10 @@ COLUMNS = (
     "orientation_error", "virtual_force", "brake_force", "assist_force",
 )
 ATOL = 1e-8
+# A held wheel's torque is not unique (the brake QP's Hessian is singular for n >= 2): both
+# solvers report the regularised minimum-norm impulses, which agree to the QP's conditioning,
+# ~1e-7 relative (measured 1.1e-7 on a random five-robot case); the motion does not depend on it.
+TORQUE_TOL = 1e-6
 
 
 def _reference(monkeypatch: pytest.MonkeyPatch, scenario: Any, controller: str | None = None) -> Any:
@@ -55,7 +60,8 @@ def _assert_same(ref: Any, new: Any) -> None:
         a, b = np.asarray(getattr(ref, key)), np.asarray(getattr(new, key))
         assert a.shape == b.shape, key
         scale = 1.0 + float(np.max(np.abs(a))) if a.size else 1.0
-        np.testing.assert_allclose(b, a, rtol=0.0, atol=ATOL * scale, err_msg=key)
+        np.testing.assert_allclose(b, a, rtol=0.0, atol=TORQUE_TOL * scale if key == "brake_torques" else ATOL * scale,
+                                   err_msg=key)
     np.testing.assert_array_equal(new.feasible, ref.feasible)
     np.testing.assert_array_equal(new.control_feasible, ref.control_feasible)
     for key, value in ref.metrics.items():

@@ -30,7 +30,7 @@ import numpy as np
 from passivebot._fast import brake_kernels as bk
 from passivebot._fast import control_kernels as ck
 from passivebot._fast import jit
-from passivebot._fast.plant_kernels import step_matrices
+from passivebot._fast.plant_kernels import kinetic_energy
 
 __all__ = ["DONE", "FALLBACK", "PLANT_STEP", "RUNNING", "S_SIZE", "closed_loop", "integrate", "workspace"]
 
@@ -190,9 +190,9 @@ def closed_loop(
                 s, d, lat = _path_errors(P, grid, q[0], q[1], S[S_HINT], window)
                 S[S_NOW], S[S_DIST], S[S_LAT] = s, d, lat
             _record(int(S[S_NREC]), t, q, v, ws, commands, torques, fx, fy, energy, S, P, heading_offset,
-                    attachments, body_inertia, wheel_jacobians, object_mass, object_inertia, handles, rolling,
-                    joint_damping, dt, res, feasible, r_t, r_obj, r_robot, r_ws, r_cmd, r_tau, r_force, r_ke,
-                    r_work, r_diss, r_des, r_prog, r_pos, r_lat, r_virt, r_brake, r_feas, r_orient)
+                    attachments, body_inertia, object_mass, object_inertia, res, feasible, r_t, r_obj, r_robot,
+                    r_ws, r_cmd, r_tau, r_force, r_ke, r_work, r_diss, r_des, r_prog, r_pos, r_lat, r_virt, r_brake,
+                    r_feas, r_orient)
             S[S_NREC] += 1.0
         if completed or i == n_steps:
             return DONE, i
@@ -268,15 +268,13 @@ def integrate(
 @jit
 def _record(
     row: int, t: float, q: Any, v: Any, ws: Any, commands: Any, torques: Any, fx: float, fy: float, energy: Any,
-    S: Any, P: Any, heading_offset: float, attachments: Any, body_inertia: Any, wheel_jacobians: Any,
-    object_mass: float, object_inertia: float, handles: Any, rolling: Any, joint_damping: Any, dt: float,
-    res: Any, feasible: Any, r_t: Any, r_obj: Any, r_robot: Any, r_ws: Any, r_cmd: Any, r_tau: Any, r_force: Any,
-    r_ke: Any, r_work: Any, r_diss: Any, r_des: Any, r_prog: Any, r_pos: Any, r_lat: Any, r_virt: Any,
-    r_brake: Any, r_feas: Any, r_orient: Any,
+    S: Any, P: Any, heading_offset: float, attachments: Any, body_inertia: Any, object_mass: float,
+    object_inertia: float, res: Any, feasible: Any, r_t: Any, r_obj: Any, r_robot: Any, r_ws: Any, r_cmd: Any,
+    r_tau: Any, r_force: Any, r_ke: Any, r_work: Any, r_diss: Any, r_des: Any, r_prog: Any, r_pos: Any,
+    r_lat: Any, r_virt: Any, r_brake: Any, r_feas: Any, r_orient: Any,
 ) -> None:
     """One sample of every :data:`passivebot.sim._RECORDED` column (``Simulation._record``)."""
     n, k = ws.shape
-    N = q.shape[0]
     r_t[row] = t
     for j in range(3):
         r_obj[row, j] = q[j]
@@ -293,16 +291,7 @@ def _record(
         r_brake[row, r, 0], r_brake[row, r, 1] = res[r, 5], res[r, 6]
         r_feas[row, r] = feasible[r]
     r_force[row, 0], r_force[row, 1] = fx, fy
-    M, _A, _W, _Qh, _rhs = step_matrices(q, v, attachments, body_inertia, wheel_jacobians, object_mass,
-                                         object_inertia, handles, np.zeros((handles.shape[0], 2)), rolling,
-                                         joint_damping, dt, False)
-    ke = 0.0
-    for a in range(N):
-        acc = 0.0
-        for b in range(N):
-            acc += 0.5 * v[b] * M[b, a]
-        ke += acc * v[a]
-    r_ke[row] = ke
+    r_ke[row] = kinetic_energy(q, v, attachments, body_inertia, object_mass, object_inertia)
     r_work[row] = energy[0]
     r_diss[row] = energy[1] + energy[2] + energy[3]
     x, y, _tx, _ty, h, _kappa = ck._path_at(P, S[S_NOW])

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from passivebot._fast import jit, jit_bare, view2d
 
-__all__ = ["odometry_step", "step_energies", "step_matrices", "step_matrices_into"]
+__all__ = ["kinetic_energy", "odometry_step", "step_energies", "step_matrices", "step_matrices_into"]
 
 FloatArray = NDArray[np.float64]
 
@@ -200,6 +200,32 @@ def step_matrices_into(
         for j in range(N):
             acc += M[i, j] * v[j]
         rhs[i] = acc + dt * (Qh[i] - c[i])
+
+
+@jit_bare
+def kinetic_energy(q: FloatArray, v: FloatArray, attachments: FloatArray, body_inertia: FloatArray,
+                   object_mass: float, object_inertia: float) -> float:
+    """``T = ½ q_dot^T M(q) q_dot`` (``PlantModel.kinetic_energy``) without forming ``M``.
+
+    ``M = diag(m_o, m_o, I_o) + Σ_k B_k^T M_b,k B_k`` (:func:`step_matrices`), so ``T`` is the
+    object's ``½ m_o |v_o|² + ½ I_o theta_dot²`` plus each robot's ``½ nu_k^T M_b,k nu_k`` with
+    ``nu_k = B_k q_dot`` (its body-frame velocity): the same value as the matrix form, to
+    rounding, in a tenth of its operations and with no allocation (the closed loop records it).
+    """
+    theta, thd = q[2], v[2]
+    t = object_mass * (v[0] * v[0] + v[1] * v[1]) + object_inertia * (thd * thd)
+    for k in range(attachments.shape[0]):
+        psi = q[3 + k]
+        cp, sp = math.cos(psi), math.sin(psi)
+        cb, sb = math.cos(theta - psi), math.sin(theta - psi)
+        jx, jy = -attachments[k, 1], attachments[k, 0]
+        nu0 = cp * v[0] + sp * v[1] + (cb * jx - sb * jy) * thd
+        nu1 = -sp * v[0] + cp * v[1] + (sb * jx + cb * jy) * thd
+        nu2 = v[3 + k]
+        t += (nu0 * (body_inertia[k, 0, 0] * nu0 + body_inertia[k, 0, 1] * nu1 + body_inertia[k, 0, 2] * nu2)
+              + nu1 * (body_inertia[k, 1, 0] * nu0 + body_inertia[k, 1, 1] * nu1 + body_inertia[k, 1, 2] * nu2)
+              + nu2 * (body_inertia[k, 2, 0] * nu0 + body_inertia[k, 2, 1] * nu1 + body_inertia[k, 2, 2] * nu2))
+    return 0.5 * t
 
 
 @jit_bare
