@@ -8,7 +8,8 @@
   enabled (the Python loop otherwise). Its step cost is the difference of two ``simulate``
   runs of different lengths over the difference of their steps, so the set-up and the metrics
   (fixed costs) cancel. ``closed_loop_step_us_python_n2`` is the Python loop's step for
-  comparison (``Plant.step`` and each controller's ``step`` called from Python).
+  comparison (``Plant.step`` and each controller's ``step`` called from Python). The figure is
+  the median over five rounds of (loop, ``mj_step``) measured back to back.
 * ``scaling_exponent``: slope of log(closed-loop step cost) against log(n), n = 2 … 64, of the
   same closed loop.
 * ``realtime_factor_paper``: simulated seconds per wall second of ``simulate(paper)``,
@@ -202,12 +203,17 @@ def run(tiny: bool = False) -> dict[str, float]:
     steps, repeat = (20, 1) if tiny else (1000, 3)
     out: dict[str, float] = {}
     sim_steps = 200 if tiny else 20_000
-    t_loop = simulate_step_seconds(2, sim_steps, repeat)
-    t_mj = mujoco_step_seconds(2, 20 * steps, repeat)
+    # Rounds of the loop and MuJoCo back to back: the ratio of each round is taken under the
+    # same load, and the median of the rounds is reported (one disturbed round moves it little).
+    rounds = 1 if tiny else 5
+    pairs = [(simulate_step_seconds(2, sim_steps, repeat), mujoco_step_seconds(2, 20 * steps, repeat))
+             for _ in range(rounds)]
+    t_loop = float(np.median([a for a, _ in pairs]))
+    t_mj = float(np.median([b for _, b in pairs]))
     out["closed_loop_step_us_n2"] = t_loop * 1e6
     out["closed_loop_step_us_python_n2"] = loop_step_seconds(2, steps // 5 if tiny else steps // 2, repeat) * 1e6
     out["mujoco_step_us_n2"] = t_mj * 1e6
-    out["step_ratio_vs_mujoco"] = t_loop / t_mj
+    out["step_ratio_vs_mujoco"] = float(np.median([a / b for a, b in pairs]))
     ns = (2, 4, 8) if tiny else (2, 4, 8, 16, 32, 64)
     costs = [simulate_step_seconds(n, max(200, sim_steps // n), repeat) for n in ns]
     for n, c in zip(ns, costs, strict=True):
