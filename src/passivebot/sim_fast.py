@@ -45,7 +45,7 @@ FloatArray = NDArray[np.float64]
 _CHUNKS = 100
 
 
-def _controllers_packed(sim: Simulation, controllers: list[RobotController]) -> tuple[Any, ...] | None:
+def _controllers_packed(controllers: list[RobotController]) -> tuple[Any, ...] | None:
     """Stacked constants, path, tables and scratch of the robots' compiled steps; None if any is not covered."""
     from passivebot.control.fast_step import build
 
@@ -73,17 +73,6 @@ def _human_packed(sim: Simulation) -> FloatArray | None:
     return np.array([h.speed, h.gain, h.max_force, h.heading_offset, h.feedforward, hx, hy])
 
 
-def _plan_heading_offset(sim: Simulation) -> float | None:
-    from passivebot.path import OrientationProfile
-
-    o = sim.plan.orientation
-    if o is None:
-        return 0.0
-    if type(o) is OrientationProfile and o.mode in ("tangent", "offset"):
-        return o.offset if o.mode == "offset" else 0.0
-    return None
-
-
 def run_compiled(
     sim: Simulation, controllers: list[RobotController], progress: Callable[[float], None] | None = None
 ) -> bool:
@@ -100,6 +89,7 @@ def run_compiled(
         As for :func:`passivebot.sim.simulate`.
     """
     import passivebot._fast as fast
+    from passivebot.control.fast_step import _heading_offset
 
     if not fast.ENABLED or sim.step_index != 0 or sim.done:
         return False
@@ -114,8 +104,8 @@ def run_compiled(
     ):
         return False
     human = _human_packed(sim)
-    offset = _plan_heading_offset(sim)
-    packed = _controllers_packed(sim, controllers) if human is not None and offset is not None else None
+    offset = _heading_offset(sim.plan.orientation)  # the controllers' own test: one law
+    packed = _controllers_packed(controllers) if human is not None and offset is not None else None
     if packed is None or human is None or offset is None:
         return False
     from passivebot._fast import loop_kernels as lk
