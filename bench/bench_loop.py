@@ -103,11 +103,19 @@ def simulate_step_seconds(n: int, steps: int, repeat: int, controller: str = "di
     # The loop path never finishes early, so every run takes exactly duration / dt steps.
     base = scenario_with_robots(n, path={"kind": "loop"})
     dt = base.dt
-    short, long = (base.with_overrides({"duration": d * dt}) for d in (steps // 10, steps + steps // 10))
-    simulate(short, controller)  # compile / load the kernels outside the timing
-    t_short = best_time(lambda: simulate(short, controller), repeat, clock=time.process_time)
-    t_long = best_time(lambda: simulate(long, controller), repeat, clock=time.process_time)
-    return max(t_long - t_short, 0.0) / steps
+    simulate(base.with_overrides({"duration": 10 * dt}), controller)  # compile / load the kernels untimed
+    # The difference must stand out of the fixed cost's jitter (a few 0.1 ms): while the steps
+    # add less than half the short run's time, measure again with twice as many.
+    for _ in range(8):
+        short, long = (base.with_overrides({"duration": d * dt}) for d in (steps // 10, steps + steps // 10))
+        t_short = best_time(lambda sc=short: simulate(sc, controller), repeat, clock=time.process_time)
+        t_long = best_time(lambda sc=long: simulate(sc, controller), repeat, clock=time.process_time)
+        if t_long - t_short > 0.5 * t_short:
+            break
+        steps *= 2
+    if t_long <= t_short:
+        raise RuntimeError(f"closed-loop step at n = {n}: {steps} steps took no measurable time")
+    return (t_long - t_short) / steps
 
 
 def realtime_factor(duration: float | None) -> float:
@@ -200,7 +208,7 @@ def peak_rss_1h(d1: float, d2: float) -> dict[str, float]:
 
 
 def run(tiny: bool = False) -> dict[str, float]:
-    steps, repeat = (20, 1) if tiny else (1000, 3)
+    steps, repeat = (20, 3) if tiny else (1000, 3)
     out: dict[str, float] = {}
     sim_steps = 200 if tiny else 20_000
     # Rounds of the loop and MuJoCo back to back: the ratio of each round is taken under the
