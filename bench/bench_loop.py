@@ -15,9 +15,11 @@
 * ``realtime_factor_paper``: simulated seconds per wall second of ``simulate(paper)``,
   recording at 100 Hz (its built-in rate).
 * ``peak_rss_mb_1h``: peak resident memory of a one-hour run on the closed loop path (which
-  never finishes early) recorded at 100 Hz (360 000 samples): the peak RSS of two shorter runs
-  in fresh processes, extrapolated linearly in the number of samples (a real hour is ~half an
-  hour of CPU; the memory is linear in the samples: :func:`peak_rss_1h`). Reported with it:
+  does not finish before its one lap, 39 s) recorded at 100 Hz (360 000 samples): the peak RSS
+  of two shorter runs in fresh processes, extrapolated linearly in the number of samples, the
+  control steps' flags apart (a real hour is ~half an hour of CPU; the memory is linear in the
+  samples: :func:`peak_rss_1h`; a real hour on a loop 100 times as long measured within 0.5 MB
+  of it). Reported with it:
   ``rss_baseline_mb`` (after the imports and numba's kernels, which a run does not grow) and
   ``rss_bytes_per_sample`` (the measured slope).
 """
@@ -169,7 +171,13 @@ base = rss_mb()
 reset = reset_peak()
 run = sc.with_overrides({"duration": float(sys.argv[1]), "record_rate": 1.0 / sc.dt})
 res = simulate(run)
-print(json.dumps({"samples": len(res.t), "base_mb": base, "peak_mb": peak_mb(reset)}))
+peak = peak_mb(reset)
+# The control steps' feasibility flags, in this run and in the hour's (at the scenario's own
+# control period, whatever the recording rate): what the slope in samples does not scale.
+flags = res.control_feasible
+flags_1h = flags.shape[1] * flags.itemsize * (round(3600.0 / sc.control_period) + 1)
+print(json.dumps({"samples": len(res.t), "base_mb": base, "peak_mb": peak, "flags_mb": flags.nbytes / 2**20,
+                  "flags_mb_1h": flags_1h / 2**20}))
 """
 
 #: Samples of one simulated hour at the paper's 100 Hz.
@@ -178,7 +186,8 @@ SAMPLES_1H = 360_000
 
 def rss_run(duration: float) -> dict[str, float]:
     """A fresh process: RSS after a tiny warm-up run (imports, numba's cache), then the peak
-    RSS (MB) of a ``duration`` s loop run recording every plant step, and its sample count."""
+    RSS (MB) of a ``duration`` s loop run recording every plant step, its sample count and
+    the size of its control steps' feasibility flags (and of an hour's)."""
     return {k: float(v) for k, v in child_json(_RSS_CHILD, duration).items()}
 
 
@@ -187,23 +196,31 @@ def peak_rss_1h(d1: float, d2: float) -> dict[str, float]:
 
     Two fresh processes run ``d1`` and ``d2`` s recording every plant step (1/dt = 1 kHz: the
     same bytes per sample as at 100 Hz, ten times the samples per CPU second); the slope of
-    their peak RSS against the number of samples is the memory of one sample, recorder and
-    result together (the result is the recorder's buffer, so that is all of it, with the
-    per-sample temporaries of the metrics), and ``peak(d2) + slope * (360 000 - samples(d2))``
-    is the hour's peak. Both runs must record more samples than the metrics' block
+    their growth above their own baselines against the number of samples is the memory of
+    one sample, recorder and result together (the result is the recorder's buffer, so that
+    is all of it, with the per-sample temporaries of the metrics), and ``peak(d2) + slope *
+    (360 000 - samples(d2))`` is the hour's peak, but for the control steps' feasibility
+    flags: they grow with the control steps, not the samples (n bytes per 5 ms step, ten
+    times more per sample at 100 Hz than at 1 kHz), so they are taken out of both peaks and
+    the hour's are added (1.4 MB for two robots; the slope alone under-counted them by 1.3
+    MB). Both runs must record more samples than the metrics' block
     (``passivebot.result._BLOCK``, 4096): its temporaries are then the same in both peaks and
-    not in the slope (a shorter first run would take their growth for per-sample memory). Not
-    in the slope: the control steps' feasibility flags (2 bytes per robot pair and 5 ms step,
-    1.4 MB an hour). The baseline (imports, numba's compiled kernels) is reported apart; it
-    does not grow with the run.
+    not in the slope (a shorter first run would take their growth for per-sample memory).
+    Each growth is over its own process's baseline: a process that compiled the kernels (a
+    cold cache, as in a fresh clone: the first one writes the cache the second one loads)
+    holds tens of MB more from the start, which a difference of the two peaks took for
+    negative per-sample memory. The baseline (imports, numba's compiled kernels) is
+    reported apart; it does not grow with the run. The loop path does not end early up to
+    one lap (39 s), so both runs are that long.
     """
     r1, r2 = rss_run(d1), rss_run(d2)
-    slope = max(0.0, (r2["peak_mb"] - r1["peak_mb"]) / (r2["samples"] - r1["samples"]))
+    g1, g2 = (r["peak_mb"] - r["base_mb"] - r["flags_mb"] for r in (r1, r2))
+    slope = max(0.0, (g2 - g1) / (r2["samples"] - r1["samples"]))
     return {
         "rss_baseline_mb": r2["base_mb"],
         "rss_bytes_per_sample": slope * 2**20,
         "peak_rss_mb_short": r2["peak_mb"],
-        "peak_rss_mb_1h": r2["peak_mb"] + slope * (SAMPLES_1H - r2["samples"]),
+        "peak_rss_mb_1h": r2["peak_mb"] - r2["flags_mb"] + slope * (SAMPLES_1H - r2["samples"]) + r2["flags_mb_1h"],
     }
 
 
