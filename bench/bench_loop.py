@@ -102,8 +102,9 @@ def simulate_step_seconds(n: int, steps: int, repeat: int, controller: str = "di
     """CPU seconds of one closed-loop step of ``simulate`` (module docstring: a difference of two runs)."""
     from passivebot.sim import simulate
 
-    # The loop path never finishes early, so every run takes exactly duration / dt steps.
-    base = scenario_with_robots(n, path={"kind": "loop"})
+    # A loop of 196 m (780 s a lap) does not finish within any of these runs, so each takes
+    # exactly duration / dt steps (the default 3 x 2 m loop ends after one lap, 39 s).
+    base = scenario_with_robots(n, path={"kind": "loop", "width": 60.0, "height": 40.0})
     dt = base.dt
     simulate(base.with_overrides({"duration": 10 * dt}), controller)  # compile / load the kernels untimed
     # The difference must stand out of the fixed cost's jitter (a few 0.1 ms): while the steps
