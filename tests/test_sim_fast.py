@@ -313,3 +313,27 @@ def test_random_covered_scenarios_match_the_python_loop_and_keep_the_brakes_pass
     assert np.all(np.isfinite(tau)) and np.all(np.isfinite(w))
     assert np.all(tau * w <= 1e-9)
     assert np.all(np.abs(tau) <= np.asarray(new.max_brake_torque)[None, :, None] + 1e-9)
+
+
+@needs_numba
+@pytest.mark.parametrize(("n", "controller"), [(6, "distributed"), (9, "capacity"), (12, "distributed")])
+def test_many_robots_take_the_arrow_step_and_match_the_python_loop(monkeypatch: pytest.MonkeyPatch, n: int,
+                                                                   controller: str) -> None:
+    """From ``ARROW_MIN_ROBOTS`` robots on, the loop's plant step is the O(n) arrow kernel; the
+    Python loop's is the dense reference (daqp). Ideal encoders: with quantised ones, a held
+    wheel's angle sits on a count's edge from the start, and the sign of its ~1e-18 rounding
+    decides the count read, which two exact solvers need not share."""
+    from passivebot._fast import loop_kernels as lk
+
+    assert n >= lk.ARROW_MIN_ROBOTS
+    ang = [2 * math.pi * i / n + 0.3 for i in range(n)]
+    sc = load_scenario("paper").with_overrides({
+        "duration": 1.5,
+        "robots": [{"attachment": [0.5 * math.cos(a), 0.25 * math.sin(a)], "initial_yaw_deg": 20.0 * i}
+                   for i, a in enumerate(ang)],
+    })
+    ref = _reference(monkeypatch, sc, controller)
+    calls = _used(monkeypatch)
+    new = simulate(sc, controller)
+    assert calls == [True]
+    _assert_same(ref, new)

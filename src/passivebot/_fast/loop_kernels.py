@@ -8,8 +8,9 @@ robot, with its own state: nothing is shared between robots but the plant); then
 pusher's force (:class:`passivebot.human.Pusher` along the heading, no noise), a record when
 one is due (:meth:`Simulation._record <passivebot.sim.Simulation._record>`'s columns), and one
 plant step (brake lag and failures of :func:`passivebot.plant.stepper.brake_levels`, the
-velocity step of :func:`passivebot._fast.brake_kernels.velocity_step_kernel`, wheel angles,
-odometry as :func:`passivebot._fast.plant_kernels.odometry_step`, energies).
+velocity step of :func:`passivebot._fast.brake_kernels.velocity_step_kernel`, or from
+:data:`ARROW_MIN_ROBOTS` robots on the O(n) :func:`passivebot._fast.arrow_kernels.arrow_velocity_step`,
+wheel angles, odometry as :func:`passivebot._fast.plant_kernels.odometry_step`, energies).
 
 Why by hand: the Python loop spends about 170 µs a step calling these pieces (each already
 compiled or vectorised) through Python objects; here they are one machine-code loop with no
@@ -27,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from passivebot._fast import arrow_kernels as ak
 from passivebot._fast import brake_kernels as bk
 from passivebot._fast import control_kernels as ck
 from passivebot._fast import jit
@@ -46,10 +48,18 @@ S_SIZE = 8
 _control_step = jit(ck.control_step.py_func)  # type: ignore[attr-defined]
 _velocity_step = jit(bk.velocity_step_kernel.py_func)  # type: ignore[attr-defined]
 
+#: From this many robots on, the loop's velocity step is the O(n) arrow form
+#: (:mod:`passivebot._fast.arrow_kernels`). Below, the dense kernel: it is the reference's
+#: arithmetic in the reference's order, so the compiled loop follows the Python loop even
+#: where a run hangs on rounding (a held wheel's ~1e-18 speed on an encoder count's edge);
+#: the arrow kernel agrees with it to 1e-12 on every step but not bit for bit. Measured in
+#: the loop, a step at n = 4 costs 6.8 us dense and about 4 us arrow; at n = 8, 5.4 us arrow.
+ARROW_MIN_ROBOTS = 6
+
 
 def workspace(n: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The velocity step's float and integer scratch and its warm start (none yet), ``n`` robots, ``k`` wheels."""
-    nf, ni = bk.work_sizes(n, k)
+    nf, ni = ak.arrow_work_sizes(n, k) if n >= ARROW_MIN_ROBOTS else bk.work_sizes(n, k)
     return np.zeros(nf), np.zeros(ni, dtype=np.int64), np.full(n * k, bk.NO_GUESS, dtype=np.int64)
 
 
@@ -211,9 +221,15 @@ def closed_loop(
             for w in range(k):
                 flat_levels[r * k + w] = levels[r, w]
         forces[0, 0], forces[0, 1] = fx, fy
-        status = _velocity_step(q, v, flat_levels, forces, dt, attachments, body_inertia, wheel_jacobians,
-                                object_mass, object_inertia, handles, rolling, joint_damping, joint, damped, out_v,
-                                out_vfree, out_imp, out_ws, out_stick, out_en, work, iwork, guess)
+        if n >= ARROW_MIN_ROBOTS:
+            status, _ = ak.arrow_velocity_step(q, v, flat_levels, forces, dt, attachments, body_inertia,
+                                               wheel_jacobians, object_mass, object_inertia, handles, rolling,
+                                               joint_damping, joint, damped, out_v, out_vfree, out_imp, out_ws,
+                                               out_stick, out_en, work, iwork, guess)
+        else:
+            status = _velocity_step(q, v, flat_levels, forces, dt, attachments, body_inertia, wheel_jacobians,
+                                    object_mass, object_inertia, handles, rolling, joint_damping, joint, damped,
+                                    out_v, out_vfree, out_imp, out_ws, out_stick, out_en, work, iwork, guess)
         if status != 0:
             pending[0], pending[1] = fx, fy
             return PLANT_STEP, i  # the caller takes this plant step by the reference and resumes at i + 1
