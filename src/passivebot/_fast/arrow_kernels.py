@@ -305,6 +305,30 @@ def _arrow_product(Aoo: FloatArray, ak: FloatArray, dk: FloatArray, n: int, v: F
 
 
 @jit_bare
+def _form_k(Aoo: FloatArray, ak: FloatArray, dk: FloatArray, Wc: FloatArray, n: int, kw: int, eps: float, on: Any,
+            ma: int, side: Any, free_only: bool, Koo: FloatArray, kap: FloatArray, kd: FloatArray) -> None:
+    """The arrow ``K = eps A + Σ W_r^T W_r`` over the applied brakes (only the free ones: ``free_only``)."""
+    for i in range(3):
+        for j in range(3):
+            Koo[i, j] = eps * Aoo[i, j]
+    for k in range(n):
+        for i in range(3):
+            kap[k, i] = eps * ak[k, i]
+        kd[k] = eps * dk[k]
+    for a in range(ma):
+        if free_only and side[a] != 0:
+            continue
+        r = on[a]
+        k = r // kw
+        for i in range(3):
+            wi = Wc[r, i]
+            for j in range(3):
+                Koo[i, j] += wi * Wc[r, j]
+            kap[k, i] += Wc[r, 3] * wi
+        kd[k] += Wc[r, 3] * Wc[r, 3]
+
+
+@jit_bare
 def _partition(Aoo: FloatArray, ak: FloatArray, dk: FloatArray, LA: FloatArray, Wc: FloatArray, rhs: FloatArray,
                n: int, kw: int, eps: float, on: Any, ma: int, side: Any, bnd: FloatArray, x: FloatArray,
                grad: FloatArray, vp: FloatArray, y: FloatArray, Koo: FloatArray, kap: FloatArray, kd: FloatArray,
@@ -348,23 +372,7 @@ def _partition(Aoo: FloatArray, ak: FloatArray, dk: FloatArray, LA: FloatArray, 
         _arrow_product(Aoo, ak, dk, n, y, pwork)
         for i in range(N):
             y[i] = pwork[i]
-        for i in range(3):
-            for j in range(3):
-                Koo[i, j] = eps * Aoo[i, j]
-        for k in range(n):
-            for i in range(3):
-                kap[k, i] = eps * ak[k, i]
-            kd[k] = eps * dk[k]
-        for a in range(ma):
-            if side[a] == 0:
-                r = on[a]
-                k = r // kw
-                for i in range(3):
-                    wi = Wc[r, i]
-                    for j in range(3):
-                        Koo[i, j] += wi * Wc[r, j]
-                    kap[k, i] += Wc[r, 3] * wi
-                kd[k] += Wc[r, 3] * Wc[r, 3]
+        _form_k(Aoo, ak, dk, Wc, n, kw, eps, on, ma, side, True, Koo, kap, kd)
         if not arrow_factor(Koo, kap, kd, n, T, LK):
             return False
         arrow_solve(LK, kap, kd, n, y)
@@ -510,22 +518,7 @@ def _scaling_arrow(Aoo: FloatArray, ak: FloatArray, dk: FloatArray, Wc: FloatArr
                    on: Any, ma: int, s: FloatArray, Koo: FloatArray, kap: FloatArray, kd: FloatArray, T: FloatArray,
                    LK: FloatArray) -> bool:
     """daqp's scaling ``s_j = (Hr^-1)_jj^-1/2`` with ``(Hr^-1)_jj = (1 - W_j K^-1 W_j^T) / eps``, K over all applied."""
-    for i in range(3):
-        for j in range(3):
-            Koo[i, j] = eps * Aoo[i, j]
-    for k in range(n):
-        for i in range(3):
-            kap[k, i] = eps * ak[k, i]
-        kd[k] = eps * dk[k]
-    for a in range(ma):
-        r = on[a]
-        k = r // kw
-        for i in range(3):
-            wi = Wc[r, i]
-            for j in range(3):
-                Koo[i, j] += wi * Wc[r, j]
-            kap[k, i] += Wc[r, 3] * wi
-        kd[k] += Wc[r, 3] * Wc[r, 3]
+    _form_k(Aoo, ak, dk, Wc, n, kw, eps, on, ma, on, False, Koo, kap, kd)
     if not arrow_factor(Koo, kap, kd, n, T, LK):
         return False
     for a in range(ma):
