@@ -13,6 +13,7 @@ from passivebot._fast import ENABLED
 from passivebot._fast import arrow_kernels as ak
 from passivebot._fast import brake_kernels as bk
 from passivebot.plant import Plant, PlantParams, RobotParams
+from test_fast_plant import _stick_slip  # the bench's stick-slip run, on the same plant as _plant
 
 pytestmark = pytest.mark.skipif(not ENABLED, reason="numba disabled: the reference is the only path")
 
@@ -129,20 +130,6 @@ def test_every_wheel_held_at_rest_is_exactly_at_rest() -> None:
     assert status == bk.OK and a[4].all()
     assert np.all(a[0] == 0.0) and np.all(a[3] == 0.0)  # the noise cut: exactly 0, as the reference
     assert a[5][1] == 0.0 and a[5][3] == 0.0  # no kinetic energy left, no brake work
-
-
-def _stick_slip(n: int, steps: int) -> tuple[Plant, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]]:
-    """The bench's stick-slip run (tests/test_fast_plant.py): (q, v, levels, force) per step."""
-    plant = _plant(n)
-    s = plant.reset()
-    rec = []
-    for _ in range(steps):
-        t = s.t
-        cmd = np.clip(0.05 + 0.04 * np.sin(3 * t + np.arange(3 * n).reshape(n, 3)), 0.0, 5.6)
-        f = np.array([[12.0 * n * (1 + math.sin(2 * t)), 4.0 * n * math.cos(1.5 * t)]])
-        rec.append((np.asarray(s.q), np.asarray(s.v), cmd, f))
-        s = plant.step(s, cmd, f)
-    return plant, rec
 
 
 @pytest.mark.parametrize("n", [3, 12])
