@@ -361,3 +361,57 @@ def test_kinetic_energy_kernel_is_the_mass_matrix_form(n: int) -> None:
         got = kinetic_energy(q, v, m.s, m.body_inertia, m.object_mass, m.object_inertia)
         assert got == pytest.approx(m.kinetic_energy(q, v), rel=1e-13)
         assert kinetic_energy.py_func(q, v, m.s, m.body_inertia, m.object_mass, m.object_inertia) == got
+
+
+def test_solves_side_by_side_equal_one_at_a_time_bit_for_bit() -> None:
+    """``cholesky_solve_columns`` interleaves the columns' substitutions; each column's arithmetic is unchanged."""
+    rng = np.random.default_rng(11)
+    for n, cols in ((1, 1), (5, 6), (8, 24), (3, 1)):
+        G = rng.normal(size=(n, n))
+        A = G @ G.T + n * np.eye(n)
+        L = np.zeros((n, n))
+        assert bk.cholesky(A, L, n)
+        B = rng.normal(size=(n, cols))
+        one = B.copy()
+        for c in range(cols):
+            x = np.ascontiguousarray(one[:, c])
+            bk.cholesky_solve(L, n, x)
+            one[:, c] = x
+        both = B.copy()
+        bk.cholesky_solve_columns(L, n, both, cols)
+        assert np.array_equal(both, one)
+        interp = B.copy()
+        bk.cholesky_solve_columns.py_func(L, n, interp, cols)
+        assert np.array_equal(interp, one)
+        np.testing.assert_allclose(A @ one, B, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5])
+def test_damped_step_metric_is_the_dense_sum_bit_for_bit(n: int) -> None:
+    """``A = M + dt (W^T diag(rolling) W + D_joint)``: the kernel adds each robot's own wheels only
+    (the other terms are exact zeros); the dense sum over every wheel in order gives the same bits,
+    and the model's numpy form the same matrix to rounding."""
+    from passivebot._fast.plant_kernels import step_matrices
+
+    ang = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
+    robots = tuple(RobotParams(rolling_resistance=0.02 * (i + 1), joint_friction=0.3 + 0.1 * i) for i in range(n))
+    att = tuple((0.9 * math.cos(a), 0.4 * math.sin(a)) for a in ang)
+    m = Plant(PlantParams(robots=robots, attachments=att, handles=((-1.0, 0.0),))).model
+    assert m.has_damping
+    rng = np.random.default_rng(20 + n)
+    dt = 1e-3
+    for _ in range(20):
+        q, v = rng.normal(0.0, 2.0, n + 3), rng.normal(0.0, 1.0, n + 3)
+        M, A, W, _, _ = step_matrices(q, v, m.s, m.body_inertia, m.wheel_jacobians, m.object_mass,
+                                      m.object_inertia, m.handles, np.zeros((1, 2)), m.rolling, m.joint_damping,
+                                      dt, True)
+        N = n + 3
+        dense = np.empty((N, N))
+        for i in range(N):
+            for j in range(N):
+                acc = 0.0
+                for r in range(W.shape[0]):
+                    acc += float(W[r, i]) * float(m.rolling[r]) * float(W[r, j])
+                dense[i, j] = float(M[i, j]) + dt * (acc + float(m.joint_damping[i, j]))
+        assert np.array_equal(A, dense)
+        np.testing.assert_allclose(A, M + dt * m.damping_matrix(W), rtol=1e-13, atol=1e-15)

@@ -69,6 +69,7 @@ __all__ = [
     "box_qp",
     "cholesky",
     "cholesky_solve",
+    "cholesky_solve_columns",
     "pivoted_cholesky",
     "project_stuck",
     "velocity_step_counted",
@@ -145,6 +146,32 @@ def cholesky_solve(L: FloatArray, n: int, x: FloatArray) -> None:
         for k in range(i + 1, n):
             s -= L[k, i] * x[k]
         x[i] = s / L[i, i]
+
+
+@jit_bare
+def cholesky_solve_columns(L: FloatArray, n: int, X: FloatArray, cols: int) -> None:
+    """:func:`cholesky_solve` of each column of ``X[:n, :cols]`` in place, the columns side by side.
+
+    Every column sees exactly :func:`cholesky_solve`'s operations in its order (the results are
+    bit-equal); running the columns in the innermost loop turns each substitution's chain of
+    dependent divisions into ``cols`` independent ones, which the CPU overlaps.
+    """
+    for i in range(n):
+        for k in range(i):
+            lik = L[i, k]
+            for c in range(cols):
+                X[i, c] -= lik * X[k, c]
+        d = L[i, i]
+        for c in range(cols):
+            X[i, c] = X[i, c] / d
+    for i in range(n - 1, -1, -1):
+        for k in range(i + 1, n):
+            lki = L[k, i]
+            for c in range(cols):
+                X[i, c] -= lki * X[k, c]
+        d = L[i, i]
+        for c in range(cols):
+            X[i, c] = X[i, c] / d
 
 
 @jit_bare
@@ -595,10 +622,8 @@ def velocity_step_counted(
         out_vfree[i] = col[i]
     for r in range(m):
         for i in range(N):
-            col[i] = W[r, i]
-        cholesky_solve(LA, N, col)
-        for i in range(N):
-            X[i, r] = col[i]
+            X[i, r] = W[r, i]
+    cholesky_solve_columns(LA, N, X, m)
     # Released brakes (b_i = 0) carry no impulse: leave them out of the QP.
     ma = 0
     for r in range(m):

@@ -135,6 +135,8 @@ def step_matrices_into(
     M[2, 2] += object_inertia
     c[:] = 0.0
     W[:, :] = 0.0
+    # With damping, A first accumulates D = W^T diag(rolling) W (below).
+    A[:, :] = 0.0
     for k in range(n):
         I = body_inertia[k]
         # Full rows of B_k as 4 columns: (0, 1, 2, 3 + k).
@@ -162,6 +164,16 @@ def step_matrices_into(
                 for m in range(3):
                     acc += wheel_jacobians[k, w, m] * Bk[m, j]
                 W[k * kw + w, cols[j]] = acc
+        if damped:
+            # Wheel rows of robot k are 0 outside its 4 columns, so the other terms of
+            # D[i, j] = sum_r W[r, i] rolling[r] W[r, j] are exact zeros: adding only these,
+            # in the order of r, gives the full sum bit for bit.
+            for w in range(kw):
+                r = k * kw + w
+                for i in range(4):
+                    wr = W[r, cols[i]] * rolling[r]
+                    for j in range(4):
+                        A[cols[i], cols[j]] += wr * W[r, cols[j]]
         # Velocity-product terms: nu = B v; B_dot v top rows J(-psi_dot nu_xy + theta_dot² R(theta - psi) J s).
         pd = v[3 + k]
         nu0 = Bk[0, 0] * v[0] + Bk[0, 1] * v[1] + Bk[0, 2] * thd
@@ -179,14 +191,7 @@ def step_matrices_into(
             c[cols[j]] += Bk[0, j] * g0 + Bk[1, j] * g1 + Bk[2, j] * g2
     for i in range(N):
         for j in range(N):
-            A[i, j] = M[i, j]
-    if damped:
-        for i in range(N):
-            for j in range(N):
-                acc = 0.0
-                for r in range(n * kw):
-                    acc += W[r, i] * rolling[r] * W[r, j]
-                A[i, j] += dt * (acc + joint_damping[i, j])
+            A[i, j] = M[i, j] + dt * (A[i, j] + joint_damping[i, j]) if damped else M[i, j]
     Qh[:] = 0.0
     ct, st = math.cos(theta), math.sin(theta)
     for h in range(handles.shape[0]):
