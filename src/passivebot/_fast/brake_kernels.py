@@ -17,8 +17,10 @@ QP (strictly convex), up to degenerate ties (a stuck wheel within the tolerance 
 :func:`box_qp` first tries a *guessed* partition (the previous step's, kept by the caller in
 ``guess``): one Cholesky factorisation of its free block, kept iff the KKT conditions hold with
 the tolerances of the exact path below (free entries inside their box up to ``PRIMAL_TOL max b``,
-multipliers of active bounds of the right sign up to daqp's dual tolerance). Otherwise it
-follows daqp's own dual active-set path (Goldfarb and Idnani's, on the least-distance form)
+multipliers of active bounds of the right sign up to daqp's dual tolerance). A rejected guess
+is *repaired* first: up to :data:`REPAIRS` more partitions, each moving every violator of the
+last to the side its violation points to (a primal-dual active-set step), each kept only by the
+same test. Otherwise it follows daqp's own dual active-set path (Goldfarb and Idnani's, on the least-distance form)
 from scratch: from the unconstrained minimiser, add the bound with the largest *normalised*
 violation ``s_j (|x_j| - b_j)``, ``s_j = (H^-1)_jj^-1/2`` (daqp's row normalisation), among
 those violated by more than the primal tolerance; compute the constrained stationary point of
@@ -41,7 +43,12 @@ the conditioning of the regularised QP (about 1e-7 relative); the partition, ``v
 speeds and the energies agree to rounding.
 
 Speed (n = 2, from a compiled loop, one core of a loaded machine): about 2.1 us a step with the
-guess, 3.8 us without. The kernels are compiled without numba's reference counting
+guess, 3.8 us without. (Later, on an idle machine: 1.4 us with the guess, after the solves for
+``A^-1 W^T`` ran side by side (:func:`cholesky_solve_columns`) and the damping sum skipped its
+exact zeros, both bit for bit; on the 60 x 40 m loop the guess is rejected in 4.3 % of the
+steps, which took 6.9 iterations of daqp's path each and now 2.0 partitions, repairs
+included, with the same partitions and bits: a closed-loop step went from 2.5 to 2.1 us.)
+The kernels are compiled without numba's reference counting
 (:func:`~passivebot._fast.jit_bare`) and make their 2-d views with
 :func:`~passivebot._fast.view2d`: the atomic reference-count updates of every view and numba's
 reshape helper were half of the step's time.
@@ -99,6 +106,8 @@ ITER_LIMIT = 1000
 DIAGONAL_TOL = 1e-12
 #: ``guess`` entry meaning "no partition known" (any value outside -1, 0, 1 does).
 NO_GUESS = 2
+#: Partitions tried after a rejected guess before daqp's path from scratch (:func:`box_qp`).
+REPAIRS = 4
 
 
 @jit_bare
@@ -246,7 +255,8 @@ def box_qp(
     its tolerances: primal ``PRIMAL_TOL max b``, dual ``DUAL_TOL`` (daqp's, on its normalised
     multipliers). With ``warm``, ``side`` on entry is a guessed partition: it is solved (one
     Cholesky factorisation of the free block) and kept iff it satisfies the KKT conditions with
-    those tolerances; otherwise, and without ``warm``, daqp's dual active-set path from scratch
+    those tolerances; else it is repaired (up to :data:`REPAIRS` partitions, each kept by the
+    same test); otherwise, and without ``warm``, daqp's dual active-set path from scratch
     (module docstring).
 
     Parameters
@@ -271,8 +281,8 @@ def box_qp(
         :data:`OK`, or :data:`FALLBACK` where daqp would leave this path (its outputs are then
         meaningless).
     iterations : int
-        0 if the guess was kept; else daqp's iteration count for the same path (its
-        ``info["iterations"]``).
+        0 if the guess was kept, 1 to :data:`REPAIRS` if a repair of it was (the number of
+        repairs); else daqp's iteration count for the same path (its ``info["iterations"]``).
     """
     Hr = view2d(work, 0, m, m)
     L = view2d(work, m * m, m, m)
@@ -308,17 +318,25 @@ def box_qp(
             for j in range(m):
                 if i != j:
                     Hr[i, j] = 0.0
-    if warm and _solve_partition(Hr, f, b, m, side, x, K, L, rhs, free):
-        # KKT with the exact path's tolerances: free entries inside the box up to tol, active
-        # ones with multipliers of the right sign up to DUAL_TOL (in daqp's normalised units,
-        # -side_i g_i / s_i >= -DUAL_TOL; s is only needed for a wrong-signed one).
+    # The guess, then up to REPAIRS partitions each moving every violator of the last to the
+    # side its violation points to (a primal-dual active-set step). Each is kept only by the
+    # KKT test with the exact path's tolerances: free entries inside the box up to tol, active
+    # ones with multipliers of the right sign up to DUAL_TOL (in daqp's normalised units,
+    # -side_i g_i / s_i >= -DUAL_TOL; s is only needed for a wrong-signed one).
+    scaled = False
+    attempt = 0
+    while warm and attempt <= REPAIRS:
+        if not _solve_partition(Hr, f, b, m, side, x, K, L, rhs, free):
+            break
         kkt = True
-        scaled = False
         for i in range(m):
             if side[i] == 0:
-                if b[i] - x[i] < -tol or x[i] + b[i] < -tol:
+                if b[i] - x[i] < -tol:
                     kkt = False
-                    break
+                    side[i] = 1
+                elif x[i] + b[i] < -tol:
+                    kkt = False
+                    side[i] = -1
                 continue
             g = f[i]
             for j in range(m):
@@ -328,13 +346,14 @@ def box_qp(
                 continue
             if not scaled:
                 if not _scaling(Hr, L, m, s, rhs):
-                    return FALLBACK, 0
+                    return FALLBACK, attempt
                 scaled = True
             if mult < -DUAL_TOL * s[i]:
                 kkt = False
-                break
+                side[i] = 0
         if kkt:
-            return OK, 0
+            return OK, attempt
+        attempt += 1
     if not _scaling(Hr, L, m, s, rhs):
         return FALLBACK, 0
     for i in range(m):
@@ -570,7 +589,7 @@ def velocity_step_counted(
     iwork: Any,
     guess: Any,
 ) -> tuple[int, int]:
-    """:func:`velocity_step_kernel`, also returning the brake QP's iteration count (0: the guess was kept)."""
+    """:func:`velocity_step_kernel`, also returning :func:`box_qp`'s iteration count (0: the guess was kept)."""
     n = attachments.shape[0]
     kw = wheel_jacobians.shape[1]
     N = n + 3
