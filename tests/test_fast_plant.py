@@ -440,3 +440,27 @@ def test_a_guess_one_wheel_off_is_repaired_to_the_cold_partition() -> None:
                 repaired += iters <= bk.REPAIRS
     # Measured: every one of the 132 guesses is repaired: 44 in one partition, 59 in two, 29 in three.
     assert tried > 100 and repaired == tried, (tried, repaired)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5])
+def test_wheel_dot_is_the_full_row_sum_bit_for_bit(n: int) -> None:
+    """``wheel_dot`` skips the exact zeros of a wheel's row of ``W``; the full loop gives the same bits."""
+    from passivebot._fast.plant_kernels import step_matrices
+
+    m = _plant(n).model
+    rng = np.random.default_rng(30 + n)
+    for _ in range(20):
+        q, v = rng.normal(0.0, 2.0, n + 3), rng.normal(0.0, 1.0, n + 3)
+        _, _, W, _, _ = step_matrices(q, v, m.s, m.body_inertia, m.wheel_jacobians, m.object_mass, m.object_inertia,
+                                      m.handles, np.zeros((1, 2)), m.rolling, m.joint_damping, 1e-3, False)
+        x = rng.normal(size=n + 3)
+        x[rng.integers(n + 3)] = -0.0
+        for r in range(W.shape[0]):
+            full = 0.0
+            for j in range(n + 3):
+                full += float(W[r, j]) * float(x[j])
+            got = bk.wheel_dot(W, r, m.k, x)
+            assert got == full and math.copysign(1.0, got) == math.copysign(1.0, full)
+            assert bk.wheel_dot.py_func(W, r, m.k, x) == got
+        # A row of zeros times -0.0: the loop's sum is +0.0 (0.0 + -0.0), and so is wheel_dot's.
+        assert math.copysign(1.0, bk.wheel_dot(np.zeros_like(W), 0, m.k, -np.ones(n + 3))) == 1.0

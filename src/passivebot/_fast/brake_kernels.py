@@ -81,6 +81,7 @@ __all__ = [
     "project_stuck",
     "velocity_step_counted",
     "velocity_step_kernel",
+    "wheel_dot",
     "work_sizes",
 ]
 
@@ -115,7 +116,7 @@ def work_sizes(n: int, kw: int) -> tuple[int, int]:
     """Float and integer workspace lengths of :func:`velocity_step_kernel` for ``n`` robots, ``kw`` wheels."""
     N = n + 3
     m = n * kw
-    nf = 4 * N * N + 2 * m * N + (N + 9 * n + 24) + 3 * N + 5 * m * m + 12 * m
+    nf = 4 * N * N + 2 * m * N + N + (N + 9 * n + 24) + 3 * N + 5 * m * m + 12 * m
     return nf, 5 * m
 
 
@@ -181,6 +182,19 @@ def cholesky_solve_columns(L: FloatArray, n: int, X: FloatArray, cols: int) -> N
         d = L[i, i]
         for c in range(cols):
             X[i, c] = X[i, c] / d
+
+
+@jit_bare
+def wheel_dot(W: FloatArray, r: int, kw: int, x: FloatArray) -> float:
+    """``W[r] . x`` for the wheel map ``W`` (m, N) of ``kw`` wheels a robot, summed as a loop over the columns.
+
+    Row ``r`` is 0 outside the object's columns 0-2 and its robot's yaw ``3 + r // kw``
+    (:func:`~passivebot._fast.plant_kernels.step_matrices_into` writes only those), so the
+    other terms are exact zeros: skipping them leaves the loop's sum ``0.0 + t_0 + t_1 + ...``
+    unchanged bit for bit (a finite ``x``), in O(1) instead of O(N).
+    """
+    y = 3 + r // kw
+    return (((0.0 + W[r, 0] * x[0]) + W[r, 1] * x[1]) + W[r, 2] * x[2]) + W[r, y] * x[y]
 
 
 @jit_bare
@@ -594,7 +608,7 @@ def velocity_step_counted(
     kw = wheel_jacobians.shape[1]
     N = n + 3
     m = n * kw
-    # Float workspace, in order: M, A, LA, W, X (N, m), step_matrices scratch, rhs, Qh, then
+    # Float workspace, in order: M, A, LA, W, X (N, m + 1), step_matrices scratch, rhs, Qh, then
     # the QP: H, f, bounds, x, and box_qp's / project_stuck's scratch.
     o = 0
     M = view2d(work, o, N, N)
@@ -605,8 +619,8 @@ def velocity_step_counted(
     o += N * N
     W = view2d(work, o, m, N)
     o += m * N
-    X = view2d(work, o, N, m)
-    o += N * m
+    X = view2d(work, o, N, m + 1)  # A^-1 W^T, then v_f in column m (solved with it)
+    o += N * (m + 1)
     sm = work[o : o + N + 9 * n + 24]
     o += N + 9 * n + 24
     rhs = work[o : o + N]
@@ -633,16 +647,14 @@ def velocity_step_counted(
     if not cholesky(A, LA, N):
         _forget(guess)
         return NOT_POSITIVE_DEFINITE, 0
-    col = scratch[:N]
-    for i in range(N):
-        col[i] = rhs[i]
-    cholesky_solve(LA, N, col)
-    for i in range(N):
-        out_vfree[i] = col[i]
     for r in range(m):
         for i in range(N):
             X[i, r] = W[r, i]
-    cholesky_solve_columns(LA, N, X, m)
+    for i in range(N):
+        X[i, m] = rhs[i]
+    cholesky_solve_columns(LA, N, X, m + 1)
+    for i in range(N):
+        out_vfree[i] = X[i, m]
     # Released brakes (b_i = 0) carry no impulse: leave them out of the QP.
     ma = 0
     for r in range(m):
@@ -658,21 +670,21 @@ def velocity_step_counted(
     iterations = 0
     if ma > 0:
         # H = Wa Xa symmetrised, f = Wa v_f (over the applied brakes only).
+        # H[a, c] is wheel_dot of W's row on[a] with X's column on[c], written out (as a call
+        # it cost half as much again).
         for a in range(ma):
+            ra = on[a]
+            ya = 3 + ra // kw
             for c in range(ma):
-                acc = 0.0
-                for j in range(N):
-                    acc += W[on[a], j] * X[j, on[c]]
-                H[a, c] = acc
+                rc = on[c]
+                H[a, c] = (((0.0 + W[ra, 0] * X[0, rc]) + W[ra, 1] * X[1, rc]) + W[ra, 2] * X[2, rc]
+                           + W[ra, ya] * X[ya, rc])
         for a in range(ma):
             for c in range(a + 1, ma):
                 h = 0.5 * (H[a, c] + H[c, a])
                 H[a, c] = h
                 H[c, a] = h
-            acc = 0.0
-            for j in range(N):
-                acc += W[on[a], j] * out_vfree[j]
-            f[a] = acc
+            f[a] = wheel_dot(W, on[a], kw, out_vfree)
         # The guess, over the applied brakes (a wheel released since is simply left out).
         warm = True
         for r in range(m):
@@ -709,10 +721,7 @@ def velocity_step_counted(
     for a in range(ma):
         guess[on[a]] = side[a]
     for r in range(m):
-        acc = 0.0
-        for j in range(N):
-            acc += W[r, j] * out_v[j]
-        out_ws[r] = acc
+        out_ws[r] = wheel_dot(W, r, kw, out_v)
     e = step_energies(A, out_vfree, out_v, Qh, out_impulses, out_ws, rolling, joint, dt, damped)
     for i in range(6):
         out_energies[i] = e[i]
