@@ -459,8 +459,8 @@ def test_wheel_dot_is_the_full_row_sum_bit_for_bit(n: int) -> None:
             full = 0.0
             for j in range(n + 3):
                 full += float(W[r, j]) * float(x[j])
-            got = bk.wheel_dot(W, r, m.k, x)
+            got = bk.wheel_dot(W, r, 3 + r // m.k, x)
             assert got == full and math.copysign(1.0, got) == math.copysign(1.0, full)
-            assert bk.wheel_dot.py_func(W, r, m.k, x) == got
+            assert bk.wheel_dot.py_func(W, r, 3 + r // m.k, x) == got
         # A row of zeros times -0.0: the loop's sum is +0.0 (0.0 + -0.0), and so is wheel_dot's.
-        assert math.copysign(1.0, bk.wheel_dot(np.zeros_like(W), 0, m.k, -np.ones(n + 3))) == 1.0
+        assert math.copysign(1.0, bk.wheel_dot(np.zeros_like(W), 0, 3, -np.ones(n + 3))) == 1.0

@@ -117,7 +117,7 @@ def work_sizes(n: int, kw: int) -> tuple[int, int]:
     N = n + 3
     m = n * kw
     nf = 4 * N * N + 2 * m * N + N + (N + 9 * n + 24) + 3 * N + 5 * m * m + 12 * m
-    return nf, 5 * m
+    return nf, 6 * m
 
 
 @jit_bare
@@ -185,15 +185,14 @@ def cholesky_solve_columns(L: FloatArray, n: int, X: FloatArray, cols: int) -> N
 
 
 @jit_bare
-def wheel_dot(W: FloatArray, r: int, kw: int, x: FloatArray) -> float:
+def wheel_dot(W: FloatArray, r: int, y: int, x: FloatArray) -> float:
     """``W[r] . x`` for the wheel map ``W`` (m, N) of ``kw`` wheels a robot, summed as a loop over the columns.
 
-    Row ``r`` is 0 outside the object's columns 0-2 and its robot's yaw ``3 + r // kw``
+    Row ``r`` is 0 outside the object's columns 0-2 and its robot's yaw ``y`` (``3 + r // kw``)
     (:func:`~passivebot._fast.plant_kernels.step_matrices_into` writes only those), so the
     other terms are exact zeros: skipping them leaves the loop's sum ``0.0 + t_0 + t_1 + ...``
     unchanged bit for bit (a finite ``x``), in O(1) instead of O(N).
     """
-    y = 3 + r // kw
     return (((0.0 + W[r, 0] * x[0]) + W[r, 1] * x[1]) + W[r, 2] * x[2]) + W[r, y] * x[y]
 
 
@@ -639,7 +638,11 @@ def velocity_step_counted(
     on = iwork[:m]
     side = iwork[m : 2 * m]
     rows = iwork[2 * m : 3 * m]
-    iscratch = iwork[3 * m :]
+    yaw = iwork[3 * m : 4 * m]  # each wheel's robot's yaw column, 3 + r // kw (no division in the loops)
+    iscratch = iwork[4 * m :]
+    for k in range(n):
+        for w in range(kw):
+            yaw[k * kw + w] = 3 + k
 
     step_matrices_into(q, v, attachments, body_inertia, wheel_jacobians, object_mass, object_inertia, handles,
                        forces, rolling, joint_damping, dt, damped, M, A, W, Qh, rhs, sm)
@@ -674,7 +677,7 @@ def velocity_step_counted(
         # it cost half as much again).
         for a in range(ma):
             ra = on[a]
-            ya = 3 + ra // kw
+            ya = yaw[ra]
             for c in range(ma):
                 rc = on[c]
                 H[a, c] = (((0.0 + W[ra, 0] * X[0, rc]) + W[ra, 1] * X[1, rc]) + W[ra, 2] * X[2, rc]
@@ -684,7 +687,7 @@ def velocity_step_counted(
                 h = 0.5 * (H[a, c] + H[c, a])
                 H[a, c] = h
                 H[c, a] = h
-            f[a] = wheel_dot(W, on[a], kw, out_vfree)
+            f[a] = wheel_dot(W, on[a], yaw[on[a]], out_vfree)
         # The guess, over the applied brakes (a wheel released since is simply left out).
         warm = True
         for r in range(m):
@@ -721,7 +724,7 @@ def velocity_step_counted(
     for a in range(ma):
         guess[on[a]] = side[a]
     for r in range(m):
-        out_ws[r] = wheel_dot(W, r, kw, out_v)
+        out_ws[r] = wheel_dot(W, r, yaw[r], out_v)
     e = step_energies(A, out_vfree, out_v, Qh, out_impulses, out_ws, rolling, joint, dt, damped)
     for i in range(6):
         out_energies[i] = e[i]

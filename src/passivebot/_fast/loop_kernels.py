@@ -166,9 +166,12 @@ def closed_loop(
     out_stick = np.empty(n * k, dtype=np.bool_)
     out_en = np.empty(6)
     i = i0
+    # i % control_every and i % record_every, kept as counters (an integer division costs
+    # tens of cycles; a step at n = 2 is a few thousand)
+    c_phase, r_phase = i0 % control_every, i0 % record_every
     while i < i1:
         t = dt * i
-        control = i % control_every == 0
+        control = c_phase == 0
         if control:
             # Simulation.observations: the errors of this instant, then each robot's own step.
             s, d, lat = _path_errors(P, grid, q[0], q[1], S[S_HINT], window)
@@ -195,7 +198,7 @@ def closed_loop(
                 S[S_COMPLETED], S[S_FINISH] = 1.0, t
         completed = S[S_COMPLETED] != 0.0
         fx, fy = _pusher(Hc, q[2], v[0], v[1], v[2])
-        if i % record_every == 0 or completed or i == n_steps:
+        if r_phase == 0 or completed or i == n_steps:
             if not control:
                 s, d, lat = _path_errors(P, grid, q[0], q[1], S[S_HINT], window)
                 S[S_NOW], S[S_DIST], S[S_LAT] = s, d, lat
@@ -236,6 +239,8 @@ def closed_loop(
         integrate(dt, out_v, out_imp, out_ws, out_en, q, v, torques, angles, ws, odo, energy, body_from_wheels,
                   encoder_counts)
         i += 1
+        c_phase = 0 if c_phase + 1 == control_every else c_phase + 1
+        r_phase = 0 if r_phase + 1 == record_every else r_phase + 1
     return RUNNING, i
 
 
