@@ -53,7 +53,8 @@ _velocity_step = jit(bk.velocity_step_kernel.py_func)  # type: ignore[attr-defin
 #: arithmetic in the reference's order, so the compiled loop follows the Python loop even
 #: where a run hangs on rounding (a held wheel's ~1e-18 speed on an encoder count's edge);
 #: the arrow kernel agrees with it to 1e-12 on every step but not bit for bit. Measured in
-#: the loop, a step at n = 4 costs 6.8 us dense and about 4 us arrow; at n = 8, 5.4 us arrow.
+#: the loop (after the dense step's bit-exact speed-ups), a closed-loop step at n = 4 costs
+#: 3.3 us dense and 2.5 us arrow; at n = 8, 7.1 us dense and 4.2 us arrow.
 ARROW_MIN_ROBOTS = 6
 
 
