@@ -337,3 +337,67 @@ def test_many_robots_take_the_arrow_step_and_match_the_python_loop(monkeypatch: 
     new = simulate(sc, controller)
     assert calls == [True]
     _assert_same(ref, new)
+
+
+@needs_numba
+def test_a_step_the_arrow_kernel_leaves_is_taken_in_the_loop_by_the_dense_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Six robots on an ellipse, on the long loop path: in its first 100 steps the arrow kernel's
+    QP leaves at least one step (measured: step 44, its path cycling on a degenerate partition).
+    The loop takes it by the dense kernel from a cold start, as the caller's reference step
+    would, without returning to Python; the run equals the Python loop's."""
+    import passivebot.plant.plant as plant_mod
+    import passivebot.plant.stepper as stp
+    from passivebot._fast import arrow_kernels as ak
+    from passivebot._fast import brake_kernels as bk
+    from passivebot._fast import loop_kernels as lk
+
+    n = 6
+    ang = [2 * math.pi * i / n + 0.5 * math.pi for i in range(n)]
+    sc = load_scenario("paper").with_overrides({
+        "duration": 0.1, "path": {"kind": "loop", "width": 60.0, "height": 40.0},
+        "robots": [{"attachment": [0.5 * math.cos(a), 0.25 * math.sin(a)]} for a in ang],
+    })
+    steps: list[tuple[Any, ...]] = []
+    original_step = plant_mod.velocity_step
+
+    def spy_step(model: Any, q: Any, v: Any, levels: Any, forces: Any, dt: float) -> Any:
+        steps.append((model, q.copy(), v.copy(), np.array(levels, dtype=float).reshape(-1), np.array(forces), dt))
+        return original_step(model, q, v, levels, forces, dt)
+
+    monkeypatch.setattr(plant_mod, "velocity_step", spy_step)
+    ref = _reference(monkeypatch, sc)
+    monkeypatch.setattr(plant_mod, "velocity_step", original_step)
+    left = 0
+    for model, q, v, lv, f, dt in steps:
+        c = stp._constants(model)
+        N, m = model.N, model.n * model.k
+        nf, ni = ak.arrow_work_sizes(model.n, model.k)
+        status, _ = ak.arrow_velocity_step(q, v, lv, f, dt, *c[:10], np.empty(N), np.empty(N), np.empty(m),
+                                           np.empty(m), np.empty(m, dtype=bool), np.empty(6), np.zeros(nf),
+                                           np.zeros(ni, dtype=np.int64), np.full(m, bk.NO_GUESS, dtype=np.int64))
+        left += status != bk.OK
+    assert len(steps) == 100 and left >= 1
+    codes: list[int] = []
+    original_loop = lk.closed_loop
+
+    def spy_loop(*args: Any) -> Any:
+        out = original_loop(*args)
+        codes.append(out[0])
+        return out
+
+    monkeypatch.setattr(lk, "closed_loop", spy_loop)
+    calls = _used(monkeypatch)
+    new = simulate(sc)
+    assert calls == [True] and codes == [lk.DONE]
+    # The motion is the Python loop's. The held wheels' torques are not: all 18 wheels hold the
+    # object from rest, the QP's Hessian is far from full rank, and the arrow kernel's
+    # regularised impulses differ from the dense kernel's by up to 0.28 N m here (before this
+    # fallback existed too; the motion does not depend on them), so they are checked for their
+    # bounds only.
+    for key in COLUMNS:
+        if key in ("brake_torques", "assist_force"):
+            continue
+        a, b = np.asarray(getattr(ref, key)), np.asarray(getattr(new, key))
+        np.testing.assert_allclose(b, a, rtol=0.0, atol=ATOL * (1.0 + float(np.max(np.abs(a)))), err_msg=key)
+    tau = np.asarray(new.brake_torques)
+    assert np.all(np.abs(tau) <= np.asarray(new.max_brake_torque)[None, :, None] + 1e-9)

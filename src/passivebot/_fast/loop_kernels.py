@@ -59,8 +59,15 @@ ARROW_MIN_ROBOTS = 6
 
 
 def workspace(n: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The velocity step's float and integer scratch and its warm start (none yet), ``n`` robots, ``k`` wheels."""
-    nf, ni = ak.arrow_work_sizes(n, k) if n >= ARROW_MIN_ROBOTS else bk.work_sizes(n, k)
+    """The velocity step's float and integer scratch and its warm start (none yet), ``n`` robots, ``k`` wheels.
+
+    From :data:`ARROW_MIN_ROBOTS` on, large enough for either kernel: a step the arrow kernel
+    leaves is taken by the dense one in the same scratch (:func:`closed_loop`).
+    """
+    nf, ni = bk.work_sizes(n, k)
+    if n >= ARROW_MIN_ROBOTS:
+        af, ai = ak.arrow_work_sizes(n, k)
+        nf, ni = max(nf, af), max(ni, ai)
     return np.zeros(nf), np.zeros(ni, dtype=np.int64), np.full(n * k, bk.NO_GUESS, dtype=np.int64)
 
 
@@ -150,7 +157,9 @@ def closed_loop(
     ``guess`` its warm start, kept from step to step (:func:`workspace`).
 
     :data:`PLANT_STEP`: the compiled velocity step left step ``i`` to the reference
-    (:func:`passivebot._fast.brake_kernels.velocity_step_kernel`'s fallback); the brake levels
+    (:func:`passivebot._fast.brake_kernels.velocity_step_kernel`'s fallback; from
+    :data:`ARROW_MIN_ROBOTS` on, a step the arrow kernel leaves is first taken by that dense
+    kernel from a cold start, as the caller would, and only one it leaves too comes here); the brake levels
     of the step are in ``levels`` and the human's force in ``pending``; the caller takes the
     velocity step, applies it with :func:`integrate` and resumes at ``i + 1`` (with a cold
     ``guess``).
@@ -230,6 +239,19 @@ def closed_loop(
                                                wheel_jacobians, object_mass, object_inertia, handles, rolling,
                                                joint_damping, joint, damped, out_v, out_vfree, out_imp, out_ws,
                                                out_stick, out_en, work, iwork, guess)
+            if status != 0:
+                # The arrow's QP left this step (measured: its path cycling on a degenerate
+                # partition, a stuck wheel's multiplier within rounding of 0; up to 29 % of the
+                # steps at n = 12 on the loop path). The caller would take it by the reference's
+                # compiled step, the dense kernel from a cold start: take that here, without
+                # leaving the loop, and go on cold as after the caller's step (same result).
+                for r in range(n * k):
+                    guess[r] = bk.NO_GUESS
+                status = _velocity_step(q, v, flat_levels, forces, dt, attachments, body_inertia, wheel_jacobians,
+                                        object_mass, object_inertia, handles, rolling, joint_damping, joint, damped,
+                                        out_v, out_vfree, out_imp, out_ws, out_stick, out_en, work, iwork, guess)
+                for r in range(n * k):
+                    guess[r] = bk.NO_GUESS
         else:
             status = _velocity_step(q, v, flat_levels, forces, dt, attachments, body_inertia, wheel_jacobians,
                                     object_mass, object_inertia, handles, rolling, joint_damping, joint, damped,
