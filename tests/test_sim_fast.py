@@ -343,8 +343,8 @@ def test_many_robots_take_the_arrow_step_and_match_the_python_loop(monkeypatch: 
 def test_a_step_the_arrow_kernel_leaves_is_taken_in_the_loop_by_the_dense_one(monkeypatch: pytest.MonkeyPatch) -> None:
     """Six robots on an ellipse, on the long loop path: in its first 100 steps the arrow kernel's
     QP leaves at least one step (measured: step 44, its path cycling on a degenerate partition).
-    The loop takes it by the dense kernel from a cold start, as the caller's reference step
-    would, without returning to Python; the run equals the Python loop's."""
+    The loop takes it by the dense kernel (warm from the previous step's partition) without
+    returning to Python; the motion equals the Python loop's."""
     import passivebot.plant.plant as plant_mod
     import passivebot.plant.stepper as stp
     from passivebot._fast import arrow_kernels as ak

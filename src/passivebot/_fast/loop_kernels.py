@@ -175,6 +175,7 @@ def closed_loop(
     out_vfree = np.empty(N)
     out_stick = np.empty(n * k, dtype=np.bool_)
     out_en = np.empty(6)
+    prev_guess = np.empty(n * k, dtype=np.int64)
     i = i0
     # i % control_every and i % record_every, kept as counters (an integer division costs
     # tens of cycles; a step at n = 2 is a few thousand)
@@ -235,6 +236,8 @@ def closed_loop(
                 flat_levels[r * k + w] = levels[r, w]
         forces[0, 0], forces[0, 1] = fx, fy
         if n >= ARROW_MIN_ROBOTS:
+            for r in range(n * k):
+                prev_guess[r] = guess[r]
             status, _ = ak.arrow_velocity_step(q, v, flat_levels, forces, dt, attachments, body_inertia,
                                                wheel_jacobians, object_mass, object_inertia, handles, rolling,
                                                joint_damping, joint, damped, out_v, out_vfree, out_imp, out_ws,
@@ -242,16 +245,14 @@ def closed_loop(
             if status != 0:
                 # The arrow's QP left this step (measured: its path cycling on a degenerate
                 # partition, a stuck wheel's multiplier within rounding of 0; up to 29 % of the
-                # steps at n = 12 on the loop path). The caller would take it by the reference's
-                # compiled step, the dense kernel from a cold start: take that here, without
-                # leaving the loop, and go on cold as after the caller's step (same result).
+                # steps at n = 12 on the loop path). The dense kernel takes it here, without
+                # leaving the loop, warm from the previous step's partition (kept only by its
+                # KKT test, as every guess).
                 for r in range(n * k):
-                    guess[r] = bk.NO_GUESS
+                    guess[r] = prev_guess[r]
                 status = _velocity_step(q, v, flat_levels, forces, dt, attachments, body_inertia, wheel_jacobians,
                                         object_mass, object_inertia, handles, rolling, joint_damping, joint, damped,
                                         out_v, out_vfree, out_imp, out_ws, out_stick, out_en, work, iwork, guess)
-                for r in range(n * k):
-                    guess[r] = bk.NO_GUESS
         else:
             status = _velocity_step(q, v, flat_levels, forces, dt, attachments, body_inertia, wheel_jacobians,
                                     object_mass, object_inertia, handles, rolling, joint_damping, joint, damped,
