@@ -13,7 +13,8 @@
 * ``scaling_exponent``: slope of log(closed-loop step cost) against log(n), n = 2 … 64, of the
   same closed loop.
 * ``realtime_factor_paper``: simulated seconds per wall second of ``simulate(paper)``,
-  recording at 100 Hz (its built-in rate).
+  recording at 100 Hz (its built-in rate), end to end (set-up and metrics included), the best
+  of three calls after an untimed one.
 * ``peak_rss_mb_1h``: peak resident memory of a one-hour run on the closed loop path (which
   does not finish before its one lap, 39 s) recorded at 100 Hz (360 000 samples): the peak RSS
   of two shorter runs in fresh processes, extrapolated linearly in the number of samples, the
@@ -121,18 +122,18 @@ def simulate_step_seconds(n: int, steps: int, repeat: int, controller: str = "di
     return (t_long - t_short) / steps
 
 
-def realtime_factor(duration: float | None) -> float:
-    """Simulated seconds per wall second of ``simulate(paper)`` (full duration unless given)."""
+def realtime_factor(duration: float | None, repeat: int = 3) -> float:
+    """Simulated seconds per wall second of ``simulate(paper)`` (full duration unless given),
+    the best of ``repeat`` whole calls (one call is about 50 ms, which one disturbance moved by
+    20 % between two bench runs)."""
     from passivebot.scenario import load_scenario
     from passivebot.sim import simulate
 
     sc = load_scenario("paper")
     if duration is not None:
         sc = sc.with_overrides({"duration": duration})
-    t0 = time.perf_counter()
-    res = simulate(sc)
-    wall = time.perf_counter() - t0
-    return float(res.t[-1] - res.t[0]) / wall
+    simulated = float(np.ptp(simulate(sc).t))
+    return simulated / best_time(lambda: simulate(sc), repeat)
 
 
 _RSS_CHILD = """
