@@ -10,8 +10,9 @@
   (fixed costs) cancel. ``closed_loop_step_us_python_n2`` is the Python loop's step for
   comparison (``Plant.step`` and each controller's ``step`` called from Python). The figure is
   the median over five rounds of (loop, ``mj_step``) measured back to back.
-* ``scaling_exponent``: slope of log(closed-loop step cost) against log(n), n = 2 … 64, of the
-  same closed loop.
+* ``scaling_exponent``: slope of log(closed-loop step cost) against log(n), n = 2 … 64 (powers
+  of two), of the same closed loop; ``closed_loop_step_us_n6`` and ``_n12`` are reported beside
+  them, not fitted.
 * ``realtime_factor_paper``: simulated seconds per wall second of ``simulate(paper)``,
   recording at 100 Hz (its built-in rate), end to end (set-up and metrics included), the best
   of three calls after an untimed one.
@@ -246,6 +247,11 @@ def run(tiny: bool = False) -> dict[str, float]:
     for n, c in zip(ns, costs, strict=True):
         out[f"closed_loop_step_us_n{n}"] = c * 1e6
     out["scaling_exponent"] = float(np.polyfit(np.log(ns), np.log(costs), 1)[0])
+    if not tiny:
+        # Off the fitted powers of two, where the arrow kernel's QP leaves the most steps to the
+        # dense one (README, "The plant step in O(n)"): a regression there shows here.
+        for n in (6, 12):
+            out[f"closed_loop_step_us_n{n}"] = simulate_step_seconds(n, max(200, sim_steps // n), repeat) * 1e6
     out["realtime_factor_paper"] = realtime_factor(0.2 if tiny else None)
     out.update(peak_rss_1h(*((0.2, 0.6) if tiny else (5.0, 30.0))))
     return out
