@@ -9,9 +9,10 @@ the recorded samples:
 * the brakes never push: ``tau_i phidot_i <= 0`` for every wheel;
 * ``|tau_i| <= level_i <= tau_max`` and ``0 <= c_i <= tau_max`` (level = what the brake gives
   after lag and failures; without them level = command);
-* the energy balance ``T - T0 + dissipation - work`` stays within the scheme's first-order
-  bound, the kinetic energy never exceeds ``T0 + work`` (no energy is created) and every
-  dissipation is non-decreasing;
+* the energy balance ``T - T0 + dissipation - work`` is exactly the scheme's own unbooked
+  terms (its numerical dissipation and its first-order remainder, both computed from the
+  states), to rounding; the kinetic energy never exceeds ``T0 + work`` (no energy is created)
+  and every dissipation is non-decreasing;
 * every state, torque and force is finite.
 
 A failing case is written as a scenario YAML that replays it (to ``$PASSIVEBOT_FAILCASE_DIR``
@@ -48,13 +49,19 @@ CASES = settings(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
 
-# |tau phidot| of a sticking wheel is rounding only. The balance: the scheme loses the
-# numerical dissipation N = sum 1/2 |v+ - v|^2_M on top of what it books, and the
-# velocity-product terms leave an O(h^2 |v|^3) remainder per step; over 400 drawn cases the
-# remainder |balance + N| stayed below 0.35 N (fast spins of one light robot and object are
-# the worst), so the bound is 0.5 N plus 0.2 % of the energy turned over.
+# |tau phidot| of a sticking wheel is rounding only. The balance: each step solves
+# M(q) (v+ - v) = h (Q - c(q, v) - D v+) + W^T lambda, so, with the work h Q.v+ and the
+# dissipations h v+^T D v+ and -lambda.W v+ that the plant books,
+#   T(q+, v+) - T(q, v) + booked dissipation - booked work
+#     = -1/2 |v+ - v|^2_M(q)  +  1/2 v+^T (M(q+) - M(q)) v+ - h v+^T c(q, v):
+# the numerical dissipation N and a remainder R, both first order in h. The balance is checked
+# against -N + R exactly (measured: within 1.2e-13 J on 5 J turned over); R itself is not
+# bounded here: it is a discretisation error, not a booking one, and its ratio to N depends
+# on the case (it was 0.62 N, at every h from 4 to 0.5 ms, for one 28 kg robot on a 5 kg
+# object, where an earlier bound of 0.5 N failed; both halve with h).
 POWER_TOL = 1e-9
 LEVEL_TOL = 1e-9
+BALANCE_TOL = 1e-9  # J, plus the same relative to the energy turned over
 
 
 def _floats(lo: float, hi: float) -> st.SearchStrategy[float]:
@@ -185,9 +192,9 @@ def check_invariants(scenario: Scenario) -> list[str]:
     tau_max = sim.params.max_brake_torques  # (n, k)
     plant, s0 = sim.plant, sim.state
     ke0 = plant.kinetic_energy(s0)
-    # The scheme loses 1/2 |v+ - v|^2_M per step on top of the booked dissipation (see
-    # passivebot.plant.stepper); what is left of the balance is O(h^2 |v|^3) per step.
-    numerical = 0.0
+    # The scheme's unbooked terms, summed over the steps (module comment at BALANCE_TOL).
+    numerical = remainder = 0.0
+    model, h = plant.model, sim.params.dt
     eps = 1e-6
     problems: dict[str, str] = {}
     prev = (s0.brake_dissipation, s0.rolling_dissipation, s0.joint_dissipation)
@@ -202,8 +209,12 @@ def check_invariants(scenario: Scenario) -> list[str]:
         if sim.done:
             break
         s = sim.state
-        dv = np.asarray(s.v) - np.asarray(before.v)
-        numerical += 0.5 * float(dv @ plant.model.mass_matrix(before.q) @ dv)
+        q0, v0, q1, v1 = (np.asarray(x) for x in (before.q, before.v, s.q, s.v))
+        m0 = model.mass_matrix(q0)
+        dv = v1 - v0
+        numerical += 0.5 * float(dv @ m0 @ dv)
+        c0 = model.velocity_product_terms(q0, v0)
+        remainder += 0.5 * float(v1 @ (model.mass_matrix(q1) - m0) @ v1) - h * float(v1 @ c0)
         t = f"t={s.t:.4f}"
         for name in ("q", "v", "torques", "wheel_speeds", "brake_levels", "odometry"):
             if not np.all(np.isfinite(np.asarray(getattr(s, name)))):
@@ -217,12 +228,12 @@ def check_invariants(scenario: Scenario) -> list[str]:
         if scenario.brakes.lag == 0 and not scenario.brakes.faults and not np.allclose(levels, sim.commands):
             problems.setdefault("level", f"{t}: ideal brake level differs from the command")
         balance = plant.energy_balance(s, s0)
-        rest = balance + numerical
-        bound = eps + 0.5 * numerical + 2e-3 * (s.human_work + s.dissipation)
-        if abs(rest) > bound:
+        bound = BALANCE_TOL * (1.0 + abs(s.human_work) + s.dissipation)
+        if abs(balance + numerical - remainder) > bound:
             problems.setdefault(
                 "balance",
-                f"{t}: energy balance {balance:.3e} J, less numerical {numerical:.3e} J: beyond {bound:.3e} J",
+                f"{t}: energy balance {balance:.3e} J, against the scheme's -{numerical:.3e} + {remainder:.3e} J:"
+                f" beyond {bound:.3e} J",
             )
         if plant.kinetic_energy(s) > ke0 + s.human_work + eps:
             problems.setdefault("created", f"{t}: kinetic energy above T0 + human work (energy created)")
