@@ -159,7 +159,7 @@ def closed_loop(
     :data:`PLANT_STEP`: the compiled velocity step left step ``i`` to the reference
     (:func:`passivebot._fast.brake_kernels.velocity_step_kernel`'s fallback; from
     :data:`ARROW_MIN_ROBOTS` on, a step the arrow kernel leaves is first taken by that dense
-    kernel from a cold start, as the caller would, and only one it leaves too comes here); the brake levels
+    kernel, warm from the previous step's partition, and only one it leaves too comes here); the brake levels
     of the step are in ``levels`` and the human's force in ``pending``; the caller takes the
     velocity step, applies it with :func:`integrate` and resumes at ``i + 1`` (with a cold
     ``guess``).
@@ -235,6 +235,7 @@ def closed_loop(
             for w in range(k):
                 flat_levels[r * k + w] = levels[r, w]
         forces[0, 0], forces[0, 1] = fx, fy
+        status = 1
         if n >= ARROW_MIN_ROBOTS:
             for r in range(n * k):
                 prev_guess[r] = guess[r]
@@ -245,15 +246,12 @@ def closed_loop(
             if status != 0:
                 # The arrow's QP left this step (measured: its path cycling on a degenerate
                 # partition, a stuck wheel's multiplier within rounding of 0; up to 29 % of the
-                # steps at n = 12 on the loop path). The dense kernel takes it here, without
+                # steps at n = 12 on the loop path). The dense kernel takes it below, without
                 # leaving the loop, warm from the previous step's partition (kept only by its
                 # KKT test, as every guess).
                 for r in range(n * k):
                     guess[r] = prev_guess[r]
-                status = _velocity_step(q, v, flat_levels, forces, dt, attachments, body_inertia, wheel_jacobians,
-                                        object_mass, object_inertia, handles, rolling, joint_damping, joint, damped,
-                                        out_v, out_vfree, out_imp, out_ws, out_stick, out_en, work, iwork, guess)
-        else:
+        if status != 0:
             status = _velocity_step(q, v, flat_levels, forces, dt, attachments, body_inertia, wheel_jacobians,
                                     object_mass, object_inertia, handles, rolling, joint_damping, joint, damped,
                                     out_v, out_vfree, out_imp, out_ws, out_stick, out_en, work, iwork, guess)
