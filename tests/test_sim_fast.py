@@ -55,8 +55,11 @@ def _used(monkeypatch: pytest.MonkeyPatch) -> list[bool]:
     return calls
 
 
-def _assert_same(ref: Any, new: Any) -> None:
+def _assert_same(ref: Any, new: Any, skip: tuple[str, ...] = ()) -> None:
+    """Every column and metric (but those named in ``skip``) within ATOL of its scale / 1e-9, the flags equal."""
     for key in COLUMNS:
+        if key in skip:
+            continue
         a, b = np.asarray(getattr(ref, key)), np.asarray(getattr(new, key))
         assert a.shape == b.shape, key
         scale = 1.0 + float(np.max(np.abs(a))) if a.size else 1.0
@@ -65,6 +68,8 @@ def _assert_same(ref: Any, new: Any) -> None:
     np.testing.assert_array_equal(new.feasible, ref.feasible)
     np.testing.assert_array_equal(new.control_feasible, ref.control_feasible)
     for key, value in ref.metrics.items():
+        if key in skip:
+            continue
         other = new.metrics[key]
         if isinstance(value, float) and isinstance(other, float):
             assert other == pytest.approx(value, rel=1e-9, abs=1e-12), key
@@ -393,11 +398,12 @@ def test_a_step_the_arrow_kernel_leaves_is_taken_in_the_loop_by_the_dense_one(mo
     # object from rest, the QP's Hessian is far from full rank, and the arrow kernel's
     # regularised impulses differ from the dense kernel's by up to 0.28 N m here (before this
     # fallback existed too; the motion does not depend on them), so they are checked for their
-    # bounds only.
-    for key in COLUMNS:
-        if key in ("brake_torques", "assist_force"):
-            continue
-        a, b = np.asarray(getattr(ref, key)), np.asarray(getattr(new, key))
-        np.testing.assert_allclose(b, a, rtol=0.0, atol=ATOL * (1.0 + float(np.max(np.abs(a)))), err_msg=key)
+    # bounds only, and the two metrics they enter for what they must be.
+    torque_dependent = ("brake_torques", "assist_force", "energy_balance_error_J", "max_brake_power_W")
+    _assert_same(ref, new, skip=torque_dependent)
     tau = np.asarray(new.brake_torques)
     assert np.all(np.abs(tau) <= np.asarray(new.max_brake_torque)[None, :, None] + 1e-9)
+    # What the torques enter: the held wheels' speeds are rounding, so the brake power stays at
+    # rounding and the energy balance moves by rounding only.
+    assert new.metrics["max_brake_power_W"] <= 1e-9
+    assert new.metrics["energy_balance_error_J"] == pytest.approx(ref.metrics["energy_balance_error_J"], abs=1e-9)
