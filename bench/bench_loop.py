@@ -16,14 +16,16 @@
 * ``realtime_factor_paper``: simulated seconds per wall second of ``simulate(paper)``,
   recording at 100 Hz (its built-in rate), end to end (set-up and metrics included), the best
   of three calls after an untimed one.
-* ``peak_rss_mb_1h``: peak resident memory of a one-hour run on the closed loop path (which
-  does not finish before its one lap, 39 s) recorded at 100 Hz (360 000 samples): the peak RSS
-  of two shorter runs in fresh processes, extrapolated linearly in the number of samples, the
-  control steps' flags apart (a real hour is ~half an hour of CPU; the memory is linear in the
-  samples: :func:`peak_rss_1h`; a real hour on a loop 100 times as long measured within 0.5 MB
-  of it). Reported with it:
-  ``rss_baseline_mb`` (after the imports and numba's kernels, which a run does not grow) and
-  ``rss_bytes_per_sample`` (the measured slope).
+* ``peak_rss_mb_1h``: peak resident memory of a real one-hour run recorded at 100 Hz (360 000
+  samples; the paper scenario on a 400 m x 300 m loop, which the human does not finish in an
+  hour), in a fresh process, recording into files mapped from a directory
+  (``simulate(..., record_dir=...)``, the README's way to record a long run:
+  :mod:`passivebot.record_store`): the run itself then grows by nothing, and what grows is
+  the metrics' pass at the end, which reads its columns back in (released after it).
+  Reported with it: ``rss_baseline_mb`` (after the imports and numba's kernels, which a run
+  does not grow), ``rss_bytes_per_sample`` (the growth over the samples), and the same hour
+  with the recording in memory (``simulate``'s default): ``peak_rss_mb_1h_in_memory``,
+  ``rss_bytes_per_sample_in_memory``. About 20 s of CPU each (:func:`peak_rss`).
 """
 
 from __future__ import annotations
@@ -138,16 +140,13 @@ def realtime_factor(duration: float | None, repeat: int = 3) -> float:
 
 
 _RSS_CHILD = """
-import json, os, resource, sys
+import json, os, resource, sys, tempfile
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 def rss_mb():
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
-from passivebot.scenario import load_scenario
-from passivebot.sim import simulate
-sc = load_scenario("paper").with_overrides({"path": {"kind": "loop"}})
 def reset_peak():
     # Linux: writing 5 resets VmHWM, so the peak of numba compiling its kernels (a cold cache,
     # as in a fresh clone) is not taken for the run's; without it, the lifetime peak.
@@ -168,62 +167,48 @@ def peak_mb(reset):
 
 from passivebot.scenario import load_scenario
 from passivebot.sim import simulate
-sc = load_scenario("paper").with_overrides({"path": {"kind": "loop"}})
+sc = load_scenario("paper").with_overrides({"path": {"kind": "loop", "width": 400.0, "height": 300.0}})
 simulate(sc.with_overrides({"duration": 0.02}))  # imports, numba's cache loaded: the baseline
 base = rss_mb()
 reset = reset_peak()
-run = sc.with_overrides({"duration": float(sys.argv[1]), "record_rate": 1.0 / sc.dt})
-res = simulate(run)
-peak = peak_mb(reset)
-# The control steps' feasibility flags, in this run and in the hour's (at the scenario's own
-# control period, whatever the recording rate): what the slope in samples does not scale.
-flags = res.control_feasible
-flags_1h = flags.shape[1] * flags.itemsize * (round(3600.0 / sc.control_period) + 1)
-print(json.dumps({"samples": len(res.t), "base_mb": base, "peak_mb": peak, "flags_mb": flags.nbytes / 2**20,
-                  "flags_mb_1h": flags_1h / 2**20}))
+with tempfile.TemporaryDirectory() as record_dir:  # the system's temporary directory (on disk here)
+    res = simulate(sc.with_overrides({"duration": float(sys.argv[1])}),
+                   record_dir=record_dir if sys.argv[2] == "1" else None)
+    peak = peak_mb(reset)
+print(json.dumps({"samples": len(res.t), "base_mb": base, "peak_mb": peak, "completed": res.metrics["completed"]}))
 """
 
-#: Samples of one simulated hour at the paper's 100 Hz.
-SAMPLES_1H = 360_000
+#: Simulated seconds of the memory figure: one hour.
+HOUR = 3600.0
 
 
-def rss_run(duration: float) -> dict[str, float]:
-    """A fresh process: RSS after a tiny warm-up run (imports, numba's cache), then the peak
-    RSS (MB) of a ``duration`` s loop run recording every plant step, its sample count and
-    the size of its control steps' feasibility flags (and of an hour's)."""
-    return {k: float(v) for k, v in child_json(_RSS_CHILD, duration).items()}
+def rss_run(duration: float, mapped: bool) -> dict[str, float]:
+    """Peak resident memory of one run, measured in a fresh process.
 
-
-def peak_rss_1h(d1: float, d2: float) -> dict[str, float]:
-    """Peak RSS of a one-hour run at 100 Hz, measured and extrapolated in the sample count.
-
-    Two fresh processes run ``d1`` and ``d2`` s recording every plant step (1/dt = 1 kHz: the
-    same bytes per sample as at 100 Hz, ten times the samples per CPU second); the slope of
-    their growth above their own baselines against the number of samples is the memory of
-    one sample, recorder and result together (the result is the recorder's buffer, so that
-    is all of it, with the per-sample temporaries of the metrics), and ``peak(d2) + slope *
-    (360 000 - samples(d2))`` is the hour's peak, but for the control steps' feasibility
-    flags: they grow with the control steps, not the samples (n bytes per 5 ms step, ten
-    times more per sample at 100 Hz than at 1 kHz), so they are taken out of both peaks and
-    the hour's are added (1.4 MB for two robots; the slope alone under-counted them by 1.3
-    MB). Both runs must record more samples than the metrics' block
-    (``passivebot.result._BLOCK``, 4096): its temporaries are then the same in both peaks and
-    not in the slope (a shorter first run would take their growth for per-sample memory).
-    Each growth is over its own process's baseline: a process that compiled the kernels (a
-    cold cache, as in a fresh clone: the first one writes the cache the second one loads)
-    holds tens of MB more from the start, which a difference of the two peaks took for
-    negative per-sample memory. The baseline (imports, numba's compiled kernels) is
-    reported apart; it does not grow with the run. The loop path does not end early up to
-    one lap (39 s), so both runs are that long.
+    The paper scenario on a 400 m x 300 m looping path (about 1 400 m: the human, at 0.3 m/s,
+    covers 1 080 m in an hour, so the run is never cut short), ``duration`` simulated
+    seconds at its own recording rate (100 Hz), recording into files mapped from a temporary
+    directory (``mapped``) or in memory. Returns the sample count, the RSS before the run
+    (MB: the imports and numba's kernels, loaded by a 20 ms warm-up run; a run does not grow
+    them) and the run's peak RSS (MB; the warm-up's, e.g. numba compiling a cold cache, is
+    not counted: VmHWM is reset after it).
     """
-    r1, r2 = rss_run(d1), rss_run(d2)
-    g1, g2 = (r["peak_mb"] - r["base_mb"] - r["flags_mb"] for r in (r1, r2))
-    slope = max(0.0, (g2 - g1) / (r2["samples"] - r1["samples"]))
+    d = child_json(_RSS_CHILD, duration, int(mapped))
+    if d["completed"]:
+        raise RuntimeError("rss bench: the run reached the end of its path; the figure would be of a shorter run")
+    return {k: float(d[k]) for k in ("samples", "base_mb", "peak_mb")}
+
+
+def peak_rss(duration: float) -> dict[str, float]:
+    """``peak_rss_mb_1h`` and its companions, from a real run of ``duration`` s (an hour in
+    the full bench: 360 000 samples, about 20 s of CPU) in each mode."""
+    mapped, memory = rss_run(duration, True), rss_run(duration, False)
     return {
-        "rss_baseline_mb": r2["base_mb"],
-        "rss_bytes_per_sample": slope * 2**20,
-        "peak_rss_mb_short": r2["peak_mb"],
-        "peak_rss_mb_1h": r2["peak_mb"] - r2["flags_mb"] + slope * (SAMPLES_1H - r2["samples"]) + r2["flags_mb_1h"],
+        "rss_baseline_mb": mapped["base_mb"],
+        "peak_rss_mb_1h": mapped["peak_mb"],
+        "rss_bytes_per_sample": (mapped["peak_mb"] - mapped["base_mb"]) * 2**20 / mapped["samples"],
+        "peak_rss_mb_1h_in_memory": memory["peak_mb"],
+        "rss_bytes_per_sample_in_memory": (memory["peak_mb"] - memory["base_mb"]) * 2**20 / memory["samples"],
     }
 
 
@@ -253,5 +238,5 @@ def run(tiny: bool = False) -> dict[str, float]:
         for n in (6, 12):
             out[f"closed_loop_step_us_n{n}"] = simulate_step_seconds(n, max(200, sim_steps // n), repeat) * 1e6
     out["realtime_factor_paper"] = realtime_factor(0.2 if tiny else None)
-    out.update(peak_rss_1h(*((0.2, 0.6) if tiny else (5.0, 30.0))))
+    out.update(peak_rss(2.0 if tiny else HOUR))
     return out

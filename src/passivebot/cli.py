@@ -119,6 +119,10 @@ def _user_problems(exc: BaseException) -> list[str] | None:
         return exc.problems
     if isinstance(exc, ResultError):
         return [_one_line(str(exc))]
+    from passivebot.record_store import RecordSpaceError
+
+    if isinstance(exc, RecordSpaceError):
+        return [_one_line(exc.strerror or str(exc))]
     return None
 
 
@@ -246,7 +250,8 @@ def _simulate_reporting(scenario: Scenario, controller: str, index: int, queue: 
     return simulate(scenario, controller, progress=lambda f: queue.put((index, f)))
 
 
-def run_batch(runs: Sequence[tuple[Scenario, str]], *, jobs: int = 1, show_progress: bool = True) -> list[Result]:
+def run_batch(runs: Sequence[tuple[Scenario, str]], *, jobs: int = 1, show_progress: bool = True,
+              record_dir: Path | None = None) -> list[Result]:
     """Simulate each ``(scenario, controller)`` pair; results in the order of ``runs``.
 
     Parameters
@@ -259,6 +264,9 @@ def run_batch(runs: Sequence[tuple[Scenario, str]], *, jobs: int = 1, show_progr
         results do not depend on ``jobs``.
     show_progress : bool
         Draw a progress bar on stderr (when it is a terminal).
+    record_dir : Path, optional
+        Record into files mapped from this directory (``simulate``'s ``record_dir``); runs in
+        this process only.
     """
     from passivebot.sim import simulate
 
@@ -267,9 +275,12 @@ def run_batch(runs: Sequence[tuple[Scenario, str]], *, jobs: int = 1, show_progr
     results: dict[int, Result] = {}
     with _progress(show_progress) as bar:
         tasks = [bar.add_task(f"{scen.name}: {c}", total=1.0) for scen, c in runs]
+        if record_dir is not None and jobs > 1 and len(runs) > 1:
+            raise CliError("--record-dir: runs in this process only; use it with --jobs 1")
         if jobs == 1 or len(runs) == 1:
             for i, (scen, c) in enumerate(runs):
-                results[i] = simulate(scen, c, progress=functools.partial(_advance, bar, tasks[i]))
+                results[i] = simulate(scen, c, progress=functools.partial(_advance, bar, tasks[i]),
+                                      record_dir=record_dir)
         else:
             # forkserver, not fork: the progress bar's refresh thread must not be forked.
             ctx = multiprocessing.get_context("forkserver")
@@ -469,15 +480,27 @@ def run(
     mcap: Annotated[
         Path | None, typer.Option("--mcap", metavar="FILE", help="Also write the run as an MCAP log (extra 'log').")
     ] = None,
+    record_dir: Annotated[
+        Path | None,
+        typer.Option("--record-dir", metavar="DIR",
+                     help="Record into files mapped from this existing directory, not memory (long runs)."),
+    ] = None,
 ) -> None:
     """Simulate one scenario with one controller and print its metrics."""
     fmts = parse_formats(formats)
     if controller is not None:
         parse_controllers(controller)
     _check_out_dir(out)
+    if record_dir is not None:
+        from passivebot.record_store import RecordStore
+
+        try:
+            RecordStore(record_dir)
+        except ValueError as exc:
+            raise CliError(f"--record-dir: {str(exc).removeprefix('record_dir: ')}") from None
     scen = load_with_overrides(scenario, duration, set_)
     name = controller or scen.controller.name
-    result = run_controllers(scen, [name])[name]
+    result = run_batch([(scen, name)], record_dir=record_dir)[0]
     stdout_console().print(metrics_table({name: result.metrics}, title=f"{scen.name} — {name}"))
     if out is not None:
         write_outputs({name: result}, out, single=True, formats=fmts)

@@ -25,6 +25,7 @@ sensors and for the human, so the same seed gives identical arrays.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -35,6 +36,7 @@ from passivebot.control import CONTROLLERS, ControlOutput, make_controller
 from passivebot.kinematics import _cross2
 from passivebot.observation import RobotObservation
 from passivebot.plant import Plant, PlantState
+from passivebot.record_store import RecordStore
 from passivebot.result import Result, compute_metrics
 from passivebot.scenario import (
     Scenario,
@@ -120,16 +122,24 @@ class Simulation:
         A key of ``passivebot.control.CONTROLLERS``; None takes the scenario's own. It only
         builds the plan (the orientation mode, gains) and names the result; the controllers
         themselves run wherever the caller runs them.
+    record_dir : path, optional
+        Keep the recording in files mapped from this directory instead of in memory
+        (:mod:`passivebot.record_store`): the same values, with resident memory that does not
+        grow with the run. None (default): in memory.
 
     Raises
     ------
     ValueError
-        If ``controller`` is not a registered name.
+        If ``controller`` is not a registered name, or ``record_dir`` not an existing,
+        writable directory.
     """
 
-    def __init__(self, scenario: Scenario, controller: str | None = None) -> None:
+    def __init__(self, scenario: Scenario, controller: str | None = None, *,
+                 record_dir: str | os.PathLike[str] | None = None) -> None:
         self.scenario = scenario
         self.controller = _check_controller(scenario, controller)
+        #: Where the recorded columns live (memory, or files mapped from ``record_dir``).
+        self.store = RecordStore(record_dir)
         self.path = build_path(scenario)
         self.plan = build_plan(scenario, self.controller, path=self.path)
         self.params = build_plant_params(scenario)
@@ -151,8 +161,8 @@ class Simulation:
 
         # Samples at every record_every-th step, and the last one (completion or the end).
         n_records = self.n_steps // self.record_every + 2
-        self._rec: dict[str, _Column] = {key: _Column(n_records) for key in _RECORDED}
-        self._control_feasible = _Column(self.n_steps // self.control_every + 2)
+        self._rec: dict[str, _Column] = {key: _Column(n_records, self.store) for key in _RECORDED}
+        self._control_feasible = _Column(self.n_steps // self.control_every + 2, self.store)
         self.commands: FloatArray = np.zeros((n, k))
         zero2 = np.zeros(2)
         self._outputs: list[ControlOutput] = [ControlOutput(np.zeros(k), zero2, zero2, zero2, False) for _ in range(n)]
@@ -275,8 +285,8 @@ class Simulation:
     def _adopt_records(self, columns: dict[str, NDArray[Any]], control_feasible: NDArray[Any]) -> None:
         """Take a whole run's recorded columns (:mod:`passivebot.sim_fast`), one array per key."""
         for key in _RECORDED:
-            self._rec[key] = _Column.of(columns[key])
-        self._control_feasible = _Column.of(control_feasible)
+            self._rec[key] = _Column.of(columns[key], self.store)
+        self._control_feasible = _Column.of(control_feasible, self.store)
 
     def _end_compiled(
         self, steps: int, completed: bool, finish_time: float | None, s_now: float, dist: float, lateral: float,
@@ -333,6 +343,8 @@ class Simulation:
             brake_force=arrays["brake_force"],
             moving_mass=scenario.object.mass + sum(r.mass for r in scenario.robots),
         )
+        for a in (*arrays.values(), cf):  # mapped: the metrics' reads leave nothing resident
+            self.store.release_all(a)
         from passivebot import __version__
 
         return Result(
@@ -355,6 +367,7 @@ def simulate(
     *,
     progress: Callable[[float], None] | None = None,
     compiled: bool = True,
+    record_dir: str | os.PathLike[str] | None = None,
 ) -> Result:
     """Run one scenario in this process: every robot's controller is an object here.
 
@@ -371,6 +384,11 @@ def simulate(
         numba is enabled and the scenario is covered, which agrees with the Python loop to
         rounding; False: always the Python loop over :class:`Simulation`, the reference, which
         the runtime's lockstep mode equals bit for bit.
+    record_dir : path, optional
+        Record into files mapped from this existing directory instead of memory, for long
+        runs: the result's arrays are the same values, but the run's resident memory stays
+        flat (:mod:`passivebot.record_store`; the files are unlinked at once and vanish with
+        the arrays). None (default): in memory.
 
     Returns
     -------
@@ -380,13 +398,16 @@ def simulate(
     Raises
     ------
     ValueError
-        If ``controller`` is not a registered name.
+        If ``controller`` is not a registered name, or ``record_dir`` not an existing,
+        writable directory.
     TypeError
         If ``compiled`` is not a bool.
+    passivebot.record_store.RecordSpaceError
+        If ``record_dir`` has no space for the recording (an ``OSError``, before the run).
     """
     if not isinstance(compiled, bool):
         raise TypeError(f"compiled: must be a bool, got {compiled!r}")
-    sim = Simulation(scenario, controller)
+    sim = Simulation(scenario, controller, record_dir=record_dir)
     controllers = [make_controller(sim.controller, sim.plan, j) for j in range(sim.n_robots)]
     for c in controllers:
         c.reset()
@@ -422,25 +443,33 @@ class _Column:
     a list of small numpy arrays cost ~100 bytes of object overhead per sample and field. The
     values (and so every result) are those of ``np.asarray(list_of_samples)``.
 
+    With a mapped :class:`~passivebot.record_store.RecordStore`, the buffer is a file, and
+    every :data:`RELEASE_ROWS` samples the written ones are released from the process.
+
     Parameters
     ----------
     capacity : int
         Expected number of samples; more still fit (the buffer grows), at the cost of a
         reallocation.
+    store : RecordStore, optional
+        Where the buffer lives (default: memory).
     """
 
     #: Preallocate at most this many samples (4 Mi: 11.6 h at 100 Hz), then grow.
     _MAX_PREALLOC = 1 << 22
+    #: A mapped buffer's written samples are released every this many (a few pages each).
+    RELEASE_ROWS = 1 << 12
 
-    def __init__(self, capacity: int) -> None:
+    def __init__(self, capacity: int, store: RecordStore | None = None) -> None:
         self._capacity = min(max(1, int(capacity)), self._MAX_PREALLOC)
+        self._store = store if store is not None else RecordStore()
         self._buf: NDArray[Any] | None = None
         self._len = 0
 
     @classmethod
-    def of(cls, samples: NDArray[Any]) -> _Column:
+    def of(cls, samples: NDArray[Any], store: RecordStore | None = None) -> _Column:
         """A column holding ``samples`` (first axis: samples) as its buffer, without a copy."""
-        col = cls(max(1, samples.shape[0]))
+        col = cls(max(1, samples.shape[0]), store)
         col._buf, col._len = samples, samples.shape[0]
         return col
 
@@ -450,16 +479,29 @@ class _Column:
     def append(self, value: Any) -> None:
         v = np.asarray(value)
         if self._buf is None:
-            self._buf = np.empty((self._capacity, *v.shape), dtype=v.dtype)
+            self._buf = self._store.empty((self._capacity, *v.shape), v.dtype)
         elif self._len == self._buf.shape[0]:
             self._resize(2 * self._len)
         self._buf[self._len] = v
         self._len += 1
+        if self._store.mapped and self._len % self.RELEASE_ROWS == 0:
+            self._store.release(self._buf, self._len)
 
     def _resize(self, rows: int) -> None:
+        assert self._buf is not None
+        if self._store.mapped:
+            # A mapping does not grow in place: a new file, the samples copied (a shorter
+            # length is a view: the file keeps its size until the arrays are gone).
+            if rows <= self._buf.shape[0]:
+                self._buf = self._buf[:rows]
+                return
+            new = self._store.empty((rows, *self._buf.shape[1:]), self._buf.dtype)
+            new[: self._len] = self._buf[: self._len]
+            self._store.release(new, self._len)
+            self._buf = new
+            return
         # In place (realloc, i.e. mremap for a large buffer: no copy of the samples). No view
         # of the buffer is ever handed out before the run ends, so refcheck is not needed.
-        assert self._buf is not None
         self._buf.resize((rows, *self._buf.shape[1:]), refcheck=False)
 
     def array(self) -> NDArray[Any]:

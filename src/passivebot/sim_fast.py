@@ -43,6 +43,8 @@ FloatArray = NDArray[np.float64]
 
 #: Plant steps per call of the kernel when progress is reported (about 1 % of the run).
 _CHUNKS = 100
+#: With a mapped record store (``record_dir``), at most this many records a chunk of the loop.
+_RELEASE_RECORDS = 1 << 12
 
 
 def _controllers_packed(controllers: list[RobotController]) -> tuple[Any, ...] | None:
@@ -136,20 +138,22 @@ def run_compiled(
     work, iwork, guess = lk.workspace(n, k)
     pending = np.zeros(2)
     rows = sim.n_steps // sim.record_every + 2
-    rec = {
-        "t": np.empty(rows), "object_pose": np.empty((rows, 3)), "robot_pose": np.empty((rows, n, 3)),
-        "wheel_speeds": np.empty((rows, n, k)), "brake_commands": np.empty((rows, n, k)),
-        "brake_torques": np.empty((rows, n, k)), "human_force": np.empty((rows, 2)), "kinetic_energy": np.empty(rows),
-        "human_work": np.empty(rows), "dissipation": np.empty(rows), "desired_pose": np.empty((rows, 3)),
-        "progress": np.empty(rows), "position_error": np.empty(rows), "lateral_error": np.empty(rows),
-        "virtual_force": np.empty((rows, n, 2)), "brake_force": np.empty((rows, n, 2)),
-        "feasible": np.empty((rows, n), dtype=np.bool_),
-        "orientation_error": np.empty(rows),
+    store = sim.store
+    shapes: dict[str, tuple[int, ...]] = {
+        "t": (), "object_pose": (3,), "robot_pose": (n, 3), "wheel_speeds": (n, k), "brake_commands": (n, k),
+        "brake_torques": (n, k), "human_force": (2,), "kinetic_energy": (), "human_work": (), "dissipation": (),
+        "desired_pose": (3,), "progress": (), "position_error": (), "lateral_error": (), "virtual_force": (n, 2),
+        "brake_force": (n, 2), "feasible": (n,), "orientation_error": (),
     }
-    cfeas = np.empty((sim.n_steps // sim.control_every + 2, n), dtype=np.bool_)
+    rec = {key: store.empty((rows, *shape), np.bool_ if key == "feasible" else float) for key, shape in shapes.items()}
+    cfeas = store.empty((sim.n_steps // sim.control_every + 2, n), np.bool_)
     tau_max = np.ascontiguousarray(p.max_brake_torques, dtype=float)
     bfw = np.ascontiguousarray(sim.plant._odo.body_from_wheels)
     chunk = sim.n_steps + 1 if progress is None else max(1, sim.n_steps // _CHUNKS)
+    if store.mapped:
+        # Mapped columns are released every few thousand samples, so the loop runs in chunks
+        # of that many records (a chunk's call costs about a microsecond).
+        chunk = min(chunk, _RELEASE_RECORDS * sim.record_every)
     i, code = 0, lk.RUNNING
     while code == lk.RUNNING:
         code, i = lk.closed_loop(
@@ -178,13 +182,21 @@ def run_compiled(
             guess[:] = NO_GUESS  # the next compiled step starts cold
             i, code = i + 1, lk.RUNNING
             continue
+        if code == lk.RUNNING and store.mapped:
+            for val in rec.values():
+                store.release(val, int(S[lk.S_NREC]))
+            store.release(cfeas, int(S[lk.S_NCTRL]))
         if code == lk.RUNNING and progress is not None:
             progress(i / sim.n_steps)
     if code != lk.DONE:
         return False
     n_rec, n_ctrl = int(S[lk.S_NREC]), int(S[lk.S_NCTRL])
-    for val in (*rec.values(), cfeas):  # trim in place (realloc), as the recorder does
-        val.resize((n_rec if val is not cfeas else n_ctrl, *val.shape[1:]), refcheck=False)
+    if store.mapped:  # a view: the file keeps its size until the arrays are gone
+        rec = {key: val[:n_rec] for key, val in rec.items()}
+        cfeas = cfeas[:n_ctrl]
+    else:
+        for val in (*rec.values(), cfeas):  # trim in place (realloc), as the recorder does
+            val.resize((n_rec if val is not cfeas else n_ctrl, *val.shape[1:]), refcheck=False)
     sim._adopt_records(rec, cfeas)
     completed = S[lk.S_COMPLETED] != 0.0
     sim._end_compiled(i, completed, float(S[lk.S_FINISH]) if completed else None, float(S[lk.S_NOW]),
