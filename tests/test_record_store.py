@@ -74,35 +74,43 @@ def rss_mb():
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
+def peak_mb():
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) / 1024 for line in f if line.startswith("VmHWM:"))
+
 sc = load_scenario("paper").with_overrides({"path": {"kind": "loop"}})
 simulate(sc.with_overrides({"duration": 0.02}))
 base = rss_mb()
+with open("/proc/self/clear_refs", "w") as f:
+    f.write("5")  # VmHWM from here
 with tempfile.TemporaryDirectory(dir=sys.argv[2]) as d:
     res = simulate(sc.with_overrides({"duration": 30.0, "record_rate": 1000.0}),
                    record_dir=d if sys.argv[1] == "1" else None)
-    print(json.dumps({"after_mb": rss_mb() - base, "bytes": sum(getattr(res, k).nbytes for k in vars(res)
-                                                                if hasattr(getattr(res, k), "nbytes"))}))
+    print(json.dumps({"after_mb": rss_mb() - base, "peak_mb": peak_mb() - base,
+                      "bytes": sum(getattr(res, k).nbytes for k in vars(res) if hasattr(getattr(res, k), "nbytes"))}))
 """
 
 
 @pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="reads Linux's /proc")
 def test_a_mapped_recording_leaves_nothing_resident(tmp_path: Path) -> None:
     """30 s at 1 kHz: 11.6 MB of samples. Held in memory they are all resident after the run;
-    mapped, the run released them and the metrics' pass its reads, so at most a few pages a
-    column are (the margin: a quarter of the recording)."""
+    mapped, the run released them as it wrote them and the metrics' pass as it read them, so
+    after the run at most a few pages a column are, and at its peak the run held at least
+    three quarters of the recording less than in memory (the margins)."""
 
-    def grown(mapped: bool) -> tuple[float, float]:
+    def grown(mapped: bool) -> tuple[float, float, float]:
         out = subprocess.run([sys.executable, "-c", _RSS_CHILD, str(int(mapped)), str(tmp_path)],
                              capture_output=True, text=True, check=True,
                              env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
         d = json.loads(out.stdout.strip().splitlines()[-1])
-        return float(d["after_mb"]), float(d["bytes"]) / 2**20
+        return float(d["after_mb"]), float(d["peak_mb"]), float(d["bytes"]) / 2**20
 
-    memory, size = grown(False)
-    mapped, _ = grown(True)
+    memory, memory_peak, size = grown(False)
+    mapped, mapped_peak, _ = grown(True)
     assert size > 10.0
     assert memory > 0.9 * size  # the in-memory recording is resident, as measured
     assert mapped < 0.25 * size, (mapped, memory, size)
+    assert memory_peak - mapped_peak > 0.75 * size, (mapped_peak, memory_peak, size)
 
 
 def test_record_dir_errors_name_the_field(tmp_path: Path) -> None:

@@ -422,6 +422,7 @@ def compute_metrics(
     virtual_force: ArrayLike | None = None,
     brake_force: ArrayLike | None = None,
     moving_mass: float | None = None,
+    on_block: Callable[[int], None] | None = None,
 ) -> dict[str, Any]:
     """Summary numbers of a run, from the recorded arrays.
 
@@ -455,6 +456,11 @@ def compute_metrics(
         Each robot's brake force (what its allocation realises), world frame, N.
     moving_mass : float, optional
         Mass the brakes decelerate (object and robots), kg.
+    on_block : callable, optional
+        Called with ``j`` each time a pass over the samples has read every array up to sample
+        ``j`` (exclusive), a block at a time: a recording in files mapped from a directory
+        releases what has been read (:mod:`passivebot.record_store`), so the pass leaves no
+        more than a block resident. The metrics do not depend on it.
 
     Returns
     -------
@@ -502,15 +508,26 @@ def compute_metrics(
     fa = None if assist_force is None else np.asarray(assist_force, dtype=float)
     n_samples = e.shape[0]
     buf = np.empty(n_samples)
+    done = on_block if on_block is not None else _ignore
+
     # Fill buf with one value per sample from (start, stop) -> block values, a block at a time.
     def fill(values: Callable[[int, int], FloatArray]) -> FloatArray:
         for i in range(0, n_samples, _BLOCK):
             j = min(i + _BLOCK, n_samples)
             buf[i:j] = values(i, j)
+            done(j)
         return buf
 
     def block_max(values: Callable[[int, int], FloatArray], size: int) -> float:
-        return max(float(np.max(values(i, min(i + _BLOCK, size)))) for i in range(0, size, _BLOCK))
+        best: float | None = None  # max() over the blocks' maxima, as before (a NaN included)
+        for i in range(0, size, _BLOCK):
+            j = min(i + _BLOCK, size)
+            value = float(np.max(values(i, j)))
+            best = value if best is None else max(best, value)
+            done(j)
+        if best is None:
+            raise ValueError("block_max: no samples")
+        return best
 
     max_power = block_max(lambda i, j: bt[i:j] * ws[i:j], bt.shape[0]) if bt.size else 0.0
     ke0 = ke[0]
@@ -524,6 +541,7 @@ def compute_metrics(
 
     max_e = float(np.max(e))
     rms_e = float(np.sqrt(np.mean(np.square(e, out=buf))))  # e**2
+    done(n_samples)
     eo = fill(lambda i, j: np.degrees(np.abs(oe[i:j])))
     max_eo = float(np.max(eo))
     rms_eo = float(np.sqrt(np.mean(np.square(eo, out=buf))))
@@ -558,6 +576,10 @@ def compute_metrics(
 
 # Samples per block of :func:`compute_metrics` and :func:`_per_sample`.
 _BLOCK = 1 << 12
+
+
+def _ignore(stop: int) -> None:
+    """The default ``on_block`` of :func:`compute_metrics`: nothing to release."""
 
 
 def _per_sample(fn: Callable[[FloatArray], FloatArray], a: FloatArray) -> FloatArray:

@@ -309,6 +309,19 @@ class Simulation:
         self._s_now, self._dist, self._lateral = s_now, dist, lateral
         self._s_hint = None if math.isnan(s_hint) else s_hint
 
+    def _releaser(self, columns: list[NDArray[Any]]) -> Callable[[int], None] | None:
+        """compute_metrics' ``on_block`` for a mapped recording: once a pass has read every
+        column up to a sample, the process drops their pages (None in memory)."""
+        if not self.store.mapped:
+            return None
+        store = self.store
+
+        def release(stop: int) -> None:
+            for a in columns:
+                store.release(a, stop)
+
+        return release
+
     def finish(self) -> Result:
         """The recorded arrays and their metrics.
 
@@ -342,9 +355,9 @@ class Simulation:
             finish_time=self.finish_time,
             brake_force=arrays["brake_force"],
             moving_mass=scenario.object.mass + sum(r.mass for r in scenario.robots),
+            on_block=self._releaser(list(arrays.values())),
         )
-        for a in (*arrays.values(), cf):  # mapped: the metrics' reads leave nothing resident
-            self.store.release_all(a)
+        self.store.release_all(cf)
         from passivebot import __version__
 
         return Result(
