@@ -53,6 +53,14 @@ def test_a_mapped_column_grows_past_its_capacity(tmp_path: Path) -> None:
     assert np.array_equal(col.array(), np.array(rows))
 
 
+def test_without_posix_fallocate_the_blocks_are_written(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delattr(record_store.os, "posix_fallocate")  # e.g. macOS
+    a = RecordStore(tmp_path).empty((3 << 18, 2))  # 12 MiB: more than one written chunk
+    assert a.shape == (3 << 18, 2) and not a.any()
+    a[-1] = 1.0
+    assert a[-1].tolist() == [1.0, 1.0]
+
+
 def test_released_rows_read_back_unchanged(tmp_path: Path) -> None:
     store = RecordStore(tmp_path)
     a = store.empty((100_000, 3))

@@ -10,9 +10,10 @@ pages in its page cache and writes them to the file, the process's resident memo
 grows with the run, and a read of a released sample faults it back in, unchanged. The values
 are those of the in-memory buffers, bit for bit (the same writes into a different buffer).
 
-Each file is created, sized with ``posix_fallocate`` (so a full disk is an error at the start,
-never a ``SIGBUS`` at a write in mid-run), mapped, and unlinked at once: it lives exactly as
-long as the arrays that map it and leaves nothing behind, even after a crash.
+Each file is created, given its blocks up front (``posix_fallocate``, or zeros written where
+there is none), so a full disk is an error at the start, never a ``SIGBUS`` at a write in
+mid-run; then mapped, and unlinked at once: it lives exactly as long as the arrays that map
+it and leaves nothing behind, even after a crash.
 
 Written by hand: numpy's ``memmap`` neither reserves the file's blocks nor releases pages.
 """
@@ -87,7 +88,7 @@ class RecordStore:
         try:
             os.unlink(name)  # the mapping keeps the file; nothing is left once it is closed
             try:
-                os.posix_fallocate(fd, 0, size)
+                _reserve(fd, size)
             except OSError as exc:
                 raise RecordSpaceError(exc.errno, f"record_dir: {str(self.directory)!r} has no space for {size} "
                                                   f"bytes ({exc.strerror})") from None
@@ -116,6 +117,18 @@ class RecordStore:
         """:meth:`release` every row of ``array``."""
         if array.ndim:
             self.release(array, array.shape[0])
+
+
+def _reserve(fd: int, size: int) -> None:
+    """Give the file ``size`` bytes of real blocks (zeros): a write to the mapping then never
+    meets a full disk. ``posix_fallocate`` where the system has it (Linux), else zeros written."""
+    if hasattr(os, "posix_fallocate"):
+        os.posix_fallocate(fd, 0, size)
+        return
+    chunk = bytes(1 << 20)
+    left = size
+    while left > 0:
+        left -= os.write(fd, chunk[: min(left, len(chunk))])
 
 
 def _mapping(array: NDArray[Any]) -> mmap.mmap | None:
