@@ -84,6 +84,8 @@ def test_only_diagnosed_faults_reach_the_plan_and_all_reach_the_plant() -> None:
 def test_ours_compensates_only_after_the_fault_time(monkeypatch: pytest.MonkeyPatch) -> None:
     import passivebot.control.ours as ours
 
+    monkeypatch.setattr(ours.CapacityController, "fault_rule", "gated")  # the rule that shares
+
     s = load_scenario("paper").with_overrides(
         {"brakes.faults": [{"robot": 1, "wheel": 0, "mode": "stuck_zero", "at": 0.5}]}
     )
@@ -209,10 +211,10 @@ def _diagnosed(name: str, robot: int, mode: str = "stuck_zero", **extra: object)
     return load_scenario(name).with_overrides({"brakes.faults": [fault]})
 
 
-def test_the_shipped_rule_acts_only_where_sharing_was_measured_not_to_hurt() -> None:
+def test_the_gated_rule_acts_only_where_sharing_was_measured_not_to_hurt(monkeypatch: pytest.MonkeyPatch) -> None:
     from passivebot.control.ours import CapacityController
 
-    assert CapacityController.fault_rule == "gated"
+    monkeypatch.setattr(CapacityController, "fault_rule", "gated")
     two = build_plan(_diagnosed("paper", 0))  # type: ignore[arg-type]
     assert make_controller("capacity", two, 1).acted_faults() == two.faults  # type: ignore[attr-defined]
     # A brake stuck at a level still brakes; three robots already correct the pose themselves.
@@ -225,8 +227,11 @@ def test_the_shipped_rule_acts_only_where_sharing_was_measured_not_to_hurt() -> 
 FAST = {"dt": 0.005, "control_period": 0.005, "record_rate": 50.0}
 
 
-def test_a_diagnosed_fault_ours_does_not_act_on_runs_exactly_as_undiagnosed() -> None:
+def test_a_diagnosed_fault_gated_does_not_act_on_runs_exactly_as_undiagnosed(monkeypatch: pytest.MonkeyPatch) -> None:
+    from passivebot.control.ours import CapacityController
     from passivebot.sim import simulate
+
+    monkeypatch.setattr(CapacityController, "fault_rule", "gated")
 
     # Three robots in a row, front robot's wheel 0 released: sharing measured 6.66° -> 16.2°
     # (not finished); gated, the diagnosed run is the undiagnosed one, compiled step included.
@@ -238,8 +243,11 @@ def test_a_diagnosed_fault_ours_does_not_act_on_runs_exactly_as_undiagnosed() ->
     assert runs[0] == runs[1]
 
 
-def test_diagnosed_sharing_gains_where_the_rule_acts() -> None:
+def test_diagnosed_sharing_gains_where_the_gated_rule_acts(monkeypatch: pytest.MonkeyPatch) -> None:
+    from passivebot.control.ours import CapacityController
     from passivebot.sim import simulate
+
+    monkeypatch.setattr(CapacityController, "fault_rule", "gated")
 
     # One behind the other, the front robot's wheel 2 released: measured 21.5° undiagnosed,
     # 6.8° diagnosed over the whole path (tools/fault_table.py settings).
@@ -252,7 +260,9 @@ def test_diagnosed_sharing_gains_where_the_rule_acts() -> None:
     assert out[True]["rms_orientation_error_deg"] < 0.5 * out[False]["rms_orientation_error_deg"]
 
 
-@pytest.mark.parametrize("rule", ["share", "gated", "none", "realise", "steer", "steer-share", "steer-residual"])
+@pytest.mark.parametrize(
+    "rule", ["share", "gated", "none", "realise", "steer", "steer-share", "steer-residual", "gated-integral"]
+)
 def test_no_fault_rule_changes_a_healthy_step(rule: str, monkeypatch: pytest.MonkeyPatch) -> None:
     from passivebot.control.ours import CapacityController
 
@@ -289,3 +299,131 @@ def test_a_released_wheel_leaves_a_segment_across_the_body_that_brakes_the_motio
     np.testing.assert_allclose(along_y[:, 0], 0.0, atol=1e-9)
     along_x = fr.polygon(prp.wheel_speeds([0.3, 0.0, 0.0]))
     np.testing.assert_allclose(along_x, [[0.0, 0.0]], atol=1e-9)  # type: ignore[arg-type]
+
+
+# --- the heading integral (fault_rule "integral", the shipped default) ------------------------
+
+
+def _integral_controller(index: int = 1) -> tuple[object, object, object]:
+    """Controller ``index`` of ``paper`` with robot 0's wheel 0 diagnosed stuck at 0, and the
+    estimate and reference of one real step (moving at 0.3 m/s along x)."""
+    s = _diagnosed("paper", 0)
+    plan = build_plan(s)  # type: ignore[arg-type]
+    plant = Plant(build_plant_params(s), rng=np.random.default_rng(0))  # type: ignore[arg-type]
+    c = make_controller("capacity", plan, index)
+    c.step(plant.observe(plant.reset(v0=[0.3, 0.0, 0.0, 0.0, 0.0]))[index])
+    return c, c.last_estimate, c.last_reference
+
+
+def test_the_heading_integral_ramps_on_a_constant_error_then_holds_at_its_clamp() -> None:
+    import dataclasses
+
+    from passivebot.control.ours import CapacityController
+
+    assert CapacityController.fault_rule == "integral"
+    c, est, ref = _integral_controller()
+    plan = c.plan  # type: ignore[attr-defined]
+    # K_I = K_theta / T_i: K_theta = kp sum |s_i|^2 (the PD's rotational stiffness), T_i = 4 kd / kp.
+    kp, kd = float(plan.kp[0, 0]), float(plan.kd[0, 0])
+    k_i, _ = c.heading_integral_gains()  # type: ignore[attr-defined]
+    assert k_i == pytest.approx(kp * float(np.sum(plan.attachments**2)) / (4.0 * kd / kp), rel=1e-12)
+    e = 0.5  # rad, desired minus estimated heading: a constant deficit of positive moment
+    est = dataclasses.replace(est, heading=ref.heading - e, velocity=np.array([0.3, 0.0]))  # type: ignore[arg-type]
+    v = np.array([[0.3, 0.0], [0.3, 0.0]])
+    f = np.array([[-20.0, 0.0], [-10.0, 0.0]])  # the failed robot 0's force bounds the integral
+    p = moment_arm(plan.r_re)
+    bound = 20.0 * float(np.linalg.norm(p[0]))
+    dt = 0.005
+    c._integral_t = None  # type: ignore[attr-defined]
+    steps = 0
+    for k in range(400):
+        comp = c._integral_compensation(est, ref, v, f, [0], k * dt)  # type: ignore[attr-defined]
+        m = c._heading_integral  # type: ignore[attr-defined]
+        ramp = k_i * e * k * dt  # the closed form of the integral of a constant error
+        if ramp < bound:
+            assert m == pytest.approx(ramp, rel=1e-9, abs=1e-12)
+            steps += 1
+        else:
+            assert m == pytest.approx(bound, rel=1e-12)
+        # The healthy robot takes the whole moment along its arm; the failed one nothing.
+        np.testing.assert_array_equal(comp[0], 0.0)
+        assert float(comp[1] @ p[1]) == pytest.approx(m, rel=1e-12, abs=1e-12)
+    assert 10 < steps < 400  # the ramp was seen, and so was the clamp
+
+
+def test_the_heading_integral_stops_where_the_brakes_cannot_follow_and_leaks() -> None:
+    import dataclasses
+
+    c, est, ref = _integral_controller()
+    plan = c.plan  # type: ignore[attr-defined]
+    tau = 4.0 * float(plan.kd[0, 0]) / float(plan.kp[0, 0])  # the leak time is the integral time
+    est = dataclasses.replace(est, heading=ref.heading - 0.02, velocity=np.array([0.3, 0.0]))  # type: ignore[arg-type]
+    v = np.array([[0.3, 0.0], [0.3, 0.0]])
+    f = np.array([[-20.0, 0.0], [-10.0, 0.0]])
+    dt = 0.005
+    c._integral_t, c._heading_integral = 0.0, 1.0  # type: ignore[attr-defined]
+    # The robot's brakes fell short of its moment in the direction the error asks for more.
+    c._moment_gap = 0.5  # type: ignore[attr-defined]
+    c._integral_compensation(est, ref, v, f, [0], dt)  # type: ignore[attr-defined]
+    assert c._heading_integral == pytest.approx(math.exp(-dt / tau), rel=1e-12)  # type: ignore[attr-defined]
+    # Short the other way: integrating on reduces the shortfall.
+    c._moment_gap = -0.5  # type: ignore[attr-defined]
+    before = c._heading_integral  # type: ignore[attr-defined]
+    c._integral_compensation(est, ref, v, f, [0], 2 * dt)  # type: ignore[attr-defined]
+    assert c._heading_integral > before  # type: ignore[attr-defined]
+    # At rest a brake makes no moment from motion: the integral leaks.
+    c._moment_gap = 0.0  # type: ignore[attr-defined]
+    still = dataclasses.replace(est, velocity=np.array([0.01, 0.0]))
+    before = c._heading_integral  # type: ignore[attr-defined]
+    c._integral_compensation(still, ref, v, f, [0], 3 * dt)  # type: ignore[attr-defined]
+    assert c._heading_integral == pytest.approx(before * math.exp(-dt / tau), rel=1e-12)  # type: ignore[attr-defined]
+    c.reset()  # type: ignore[attr-defined]
+    assert c._heading_integral == 0.0 and c._integral_t is None  # type: ignore[attr-defined]
+
+
+def _run(name: str, robot: int, wheel: int, diagnosed: bool, **overrides: object) -> dict[str, object]:
+    from passivebot.sim import simulate
+
+    fault = {"robot": robot, "wheel": wheel, "at": 0.0, "mode": "stuck_zero", "diagnosed": diagnosed}
+    s = load_scenario(name).with_overrides({**FAST, **overrides, "brakes.faults": [fault]})
+    return simulate(s, "capacity").metrics
+
+
+@pytest.mark.parametrize(
+    ("name", "robot", "wheel", "bound"),
+    [
+        # Measured (tools/fault_table.py --matrix): one behind the other, the front robot's
+        # wheel 2 released, 21.5° undiagnosed, 6.79° gated, 4.05° with the integral; three in a
+        # row, the rear robot's wheel 1 released, 17.4° undiagnosed and gated, 1.29°.
+        ("paper-inline", 0, 2, 0.3),
+        ("three-robots", 2, 1, 0.2),
+    ],
+)
+def test_the_heading_integral_cuts_the_heading_error_of_a_diagnosed_fault(
+    name: str, robot: int, wheel: int, bound: float
+) -> None:
+    undiagnosed = _run(name, robot, wheel, False)
+    diagnosed = _run(name, robot, wheel, True)
+    assert undiagnosed["completed"] and diagnosed["completed"]
+    assert diagnosed["rms_orientation_error_deg"] < bound * undiagnosed["rms_orientation_error_deg"]  # type: ignore[operator]
+
+
+def test_an_undiagnosed_fault_runs_the_same_under_every_fault_rule(monkeypatch: pytest.MonkeyPatch) -> None:
+    from passivebot.control.ours import CapacityController
+
+    # The plan knows no fault: the heading integral never runs (the compiled loop included).
+    out = []
+    for rule in ("gated", "integral"):
+        monkeypatch.setattr(CapacityController, "fault_rule", rule)
+        out.append(_run("three-robots", 2, 1, False, duration=6.0))
+    assert out[0] == out[1]
+
+
+def test_a_diagnosed_fault_run_does_not_depend_on_numba(monkeypatch: pytest.MonkeyPatch) -> None:
+    import passivebot._fast as fast
+
+    # From the fault's time on the reference Python step runs (FastStep leaves to it every
+    # fault the rule acts on), so the compiled and the interpreted runs are the same.
+    compiled = _run("paper-inline", 0, 2, True, duration=4.0)
+    monkeypatch.setattr(fast, "ENABLED", False)
+    assert _run("paper-inline", 0, 2, True, duration=4.0) == compiled

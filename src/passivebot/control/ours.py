@@ -461,6 +461,14 @@ def _faulty_polygon(robot: OmniRobot, lo: FloatArray, hi: FloatArray) -> FloatAr
     return _convex_hull(verts @ a.T, robot.max_brake_torque * float(np.max(np.abs(a))))
 
 
+def _max_brake_force(robot: OmniRobot) -> float:
+    """The largest force magnitude the robot's brakes give (a corner of the torque box), N."""
+    a, _ = _force_map(robot)
+    k = a.shape[1]
+    corners = np.array([[(1.0 if (c >> i) & 1 else -1.0) for i in range(k)] for c in range(1 << k)])
+    return float(np.max(np.linalg.norm(corners @ a.T, axis=-1))) * robot.max_brake_torque
+
+
 #: Candidate yaws of :func:`_best_yaw` (5° apart).
 _YAW_GRID = np.arange(72) * (2.0 * math.pi / 72)
 _YAW_C, _YAW_S = np.cos(_YAW_GRID), np.sin(_YAW_GRID)
@@ -537,7 +545,17 @@ class CapacityController(RobotController):
     #: deliberate brake moment) to where that polygon best gives its force; ``"steer-share"``
     #: steer and share; ``"steer-residual"`` steer, and the others share only the moment the
     #: failed robot cannot make at its best yaw.
-    fault_rule: ClassVar[str] = "gated"
+    fault_rule: ClassVar[str] = "integral"
+    #: The heading integral of the ``"integral"`` rule: integral time in units of the PD's
+    #: ``kd / kp``, its clamp in units of the failed robots' moment capacity, and the leak time
+    #: (in units of the integral time; 0: no leak) while no robot can take the moment.
+    integral_time_factor: ClassVar[float] = 4.0
+    integral_clamp: ClassVar[float] = 1.0
+    integral_leak_factor: ClassVar[float] = 1.0
+    integral_min_speed: ClassVar[float] = 0.05
+    integral_bound: ClassVar[str] = "force"
+    integral_gate: ClassVar[str] = "realised"
+    integral_gap_tol: ClassVar[float] = 0.05
     #: Yaw steering: desired turn rate per rad of yaw error (1/s), its bound (rad/s), the
     #: dead band (rad), the wheel torque per rad/s of turn-rate error (N m s) and its bound
     #: (N m, on one live wheel turning faster than ``turn_min_wheel_speed`` rad/s), the speed below
@@ -557,6 +575,17 @@ class CapacityController(RobotController):
         # forward, backward per wheel), so it is computed once per pattern met.
         self._polygons: dict[tuple[int, ...], FloatArray] = {}
         self._faulty_robots: dict[tuple[int, tuple[tuple[int, float], ...]], _FaultyRobot] = {}
+        # The heading integral of the "integral" rule (N m) and the time of its last update.
+        self._heading_integral = 0.0
+        self._integral_t: float | None = None
+        self._moment_gap = 0.0
+
+    def reset(self) -> None:
+        """Forget all history, the heading integral of a diagnosed fault included."""
+        super().reset()
+        self._heading_integral = 0.0
+        self._integral_t = None
+        self._moment_gap = 0.0
 
     def acted_faults(self) -> tuple[DiagnosedFault, ...]:
         """The plan's diagnosed faults that change this controller's step under :attr:`fault_rule`.
@@ -610,9 +639,76 @@ class CapacityController(RobotController):
             rule = self.fault_rule
             if rule in ("share", "gated", "steer-share"):
                 comp = comp + fault_compensation(r_re, velocities, forces_o, faulty, v_eps=self.plan.v_eps)
+            elif rule == "gated-integral" and self.plan.n_robots == 2:
+                shared = sorted({f.robot for f in self.plan.faults if f.level == 0.0 and obs.t >= f.at})
+                if shared:
+                    comp = comp + fault_compensation(r_re, velocities, forces_o, shared, v_eps=self.plan.v_eps)
             elif rule == "steer-residual":
                 comp = comp + self._residual_compensation(est, velocities, forces_o, comp, faulty, obs.t)
+            if rule in ("integral", "gated-integral"):
+                comp = comp + self._integral_compensation(est, ref, velocities, forces_o, faulty, float(obs.t))
         return np.asarray(forces[self.index] + _world_frame(est.heading, comp[self.index]))
+
+    def heading_integral_gains(self) -> tuple[float, float]:
+        """``(K_I, M_max)`` of the heading integral: ``K_I = K_theta / T_i`` (N m per rad s) with
+        ``K_theta = kp sum |s_i|^2`` the rotational stiffness the PD of eq. 16 gives the object
+        and ``T_i = integral_time_factor * kd / kp``; ``M_max`` (N m) the moment the failed
+        robots' brakes could give at most (:meth:`_max_brake_force` times their lever arms)."""
+        plan = self.plan
+        kp = 0.5 * float(np.trace(plan.kp))
+        kd = 0.5 * float(np.trace(plan.kd))
+        k_theta = kp * float(np.sum(plan.attachments**2))
+        t_i = self.integral_time_factor * (kd / kp if kp > 0.0 else math.inf)
+        k_i = k_theta / t_i if t_i > 0.0 else 0.0
+        arm = np.linalg.norm(plan.r_re, axis=-1)
+        failed = sorted({f.robot for f in plan.faults})
+        m_max = self.integral_clamp * sum(_max_brake_force(plan.robots[j]) * float(arm[j]) for j in failed)
+        return k_i, m_max
+
+    def _integral_compensation(
+        self,
+        est: ObjectEstimate,
+        ref: Reference,
+        velocities: FloatArray,
+        forces_o: FloatArray,
+        faulty: Sequence[int],
+        t: float,
+    ) -> FloatArray:
+        """The heading integral ``M_I`` shared like ``N_un`` by the robots without a fault that
+        can take it (eq. 18), after one update of ``M_I`` (anti-windup: clamp, leak)."""
+        r = self.plan.r_re
+        n = r.shape[0]
+        p = _moment_arm(r)
+        unable = np.asarray(_cannot_generate(velocities, forces_o, self.plan.v_eps), dtype=bool)
+        failed = np.zeros(n, dtype=bool)
+        failed[list(faulty)] = True
+        arm = np.linalg.norm(p, axis=-1)
+        if self.integral_gate == "realised":
+            # Conditional integration on this robot's own realisation: no further in the
+            # direction its brakes fell short of at the last step.
+            unable = np.zeros(n, dtype=bool)
+            gap = self._moment_gap
+            can = not failed[self.index] and arm[self.index] > 0.0
+        else:
+            gap = 0.0
+            can = bool(np.any(~failed & ~unable & (arm > 0.0)))
+        moving = math.hypot(float(est.velocity[0]), float(est.velocity[1])) > self.integral_min_speed
+        dt = 0.0 if self._integral_t is None else max(t - self._integral_t, 0.0)
+        self._integral_t = t
+        k_i, m_max = self.heading_integral_gains()
+        if self.integral_bound == "force":
+            m_max = self.integral_clamp * float(np.sum(np.linalg.norm(forces_o[failed], axis=-1) * arm[failed]))
+        e = (ref.heading - est.heading + math.pi) % (2.0 * math.pi) - math.pi
+        m = self._heading_integral
+        if can and moving and not gap * e > 0.0:
+            m = m + k_i * e * dt
+        elif self.integral_leak_factor > 0.0:
+            kd, kp = float(np.trace(self.plan.kd)), float(np.trace(self.plan.kp))
+            tau = self.integral_leak_factor * self.integral_time_factor * kd / kp
+            m *= math.exp(-dt / tau)
+        m = min(max(m, -m_max), m_max)
+        self._heading_integral = m
+        return _share_missing(m, p, failed, unable)
 
     def _residual_compensation(
         self,
@@ -657,6 +753,13 @@ class CapacityController(RobotController):
     def _allocate(self, force_world: FloatArray, est: ObjectEstimate, obs: RobotObservation) -> ControlOutput:
         """The reference allocation, unless this robot has a diagnosed failed brake and the
         fault rule makes it use the brakes it has (:attr:`fault_rule`)."""
+        if self.fault_rule in ("integral", "gated-integral"):
+            out = super()._allocate(force_world, est, obs)
+            arm_world = _world_from_body(est.heading, _moment_arm(self.plan.r_re[self.index]))
+            gap = float((out.virtual_force - out.brake_force) @ arm_world)
+            tol = self.integral_gap_tol * (1.0 + abs(float(out.virtual_force @ arm_world)))
+            self._moment_gap = gap if abs(gap) > tol else 0.0
+            return out
         if self.fault_rule not in ("realise", "steer", "steer-share", "steer-residual") or self.robot.n_wheels != 3:
             return super()._allocate(force_world, est, obs)
         levels = self._levels(self.index, float(obs.t))
