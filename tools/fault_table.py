@@ -8,11 +8,18 @@ brake lag. A second table gives ours with a brake stuck at zero, undiagnosed and
 in the other arrangements (``paper-inline``; ``three-robots`` with the fault on the front or
 the rear robot).
 
+``--matrix`` prints instead the 24-case table of ours' diagnosed-fault rules (the module
+docstring of :mod:`passivebot.control.ours`): wheel 0, 1, 2 of one robot stuck at 0 or at 2 N m
+from t = 0, side by side (``paper``, robot 0), one behind the other (``paper-inline``, the front
+robot 0), three in a row (``three-robots``, the front robot 0 and the rear robot 2); rms heading
+error undiagnosed, diagnosed with ``gated`` and with the shipped rule.
+
 Usage::
 
     python tools/fault_table.py            # plant and control at 5 ms (a few minutes on 2 cores)
     python tools/fault_table.py --full     # the scenario's own 1 ms / 5 ms steps (slower)
     python tools/fault_table.py --jobs 1
+    python tools/fault_table.py --matrix --jobs 1
 """
 
 from __future__ import annotations
@@ -92,6 +99,68 @@ def arrangement_jobs(full: bool) -> list[tuple[str, str, dict[str, Any], bool, s
     return out
 
 
+#: (scenario, robot, label) of the 24-case matrix (``--matrix``).
+MATRIX: tuple[tuple[str, int, str], ...] = (
+    ("paper", 0, "paper"),
+    ("paper-inline", 0, "inline"),
+    ("three-robots", 0, "three, front"),
+    ("three-robots", 2, "three, rear"),
+)
+#: The stuck modes of the matrix: (label, fault fields).
+MATRIX_MODES: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("at 0", {"mode": "stuck_zero"}),
+    ("2 N m", {"mode": "stuck_value", "value": 2.0}),
+)
+
+
+def _run_rule(job: tuple[str, int, int, dict[str, Any], str | None, bool]) -> dict[str, Any]:
+    """One matrix run: ``rule`` None is the undiagnosed fault, else ours' ``fault_rule``."""
+    name, robot, wheel, mode, rule, full = job
+    from passivebot.control.ours import CapacityController
+    from passivebot.scenario import load_scenario
+    from passivebot.sim import simulate
+
+    fault = {"robot": robot, "wheel": wheel, "at": 0.0, "diagnosed": rule is not None, **mode}
+    scenario = load_scenario(name)
+    if not full:
+        scenario = scenario.with_overrides(FAST)
+    scenario = scenario.with_overrides({"brakes.faults": [fault]})
+    shipped = CapacityController.fault_rule
+    try:
+        if rule is not None:
+            CapacityController.fault_rule = rule
+        return simulate(scenario, "capacity").metrics
+    finally:
+        CapacityController.fault_rule = shipped
+
+
+def matrix_jobs(full: bool, shipped: str) -> list[tuple[str, int, int, dict[str, Any], str | None, bool]]:
+    """Every matrix case undiagnosed, gated and with the shipped rule (in that order)."""
+    out = []
+    for name, robot, _ in MATRIX:
+        for _, mode in MATRIX_MODES:
+            for wheel in range(3):
+                for rule in (None, "gated", shipped):
+                    out.append((name, robot, wheel, mode, rule, full))
+    return out
+
+
+def matrix_table(metrics: Sequence[dict[str, Any]], shipped: str) -> str:
+    """The Markdown table of the matrix: rms heading error (°) for wheels 0 / 1 / 2, x = not finished."""
+
+    def cell(ms: Sequence[dict[str, Any]]) -> str:
+        return " / ".join(f"{m['rms_orientation_error_deg']:.2f}{'' if m['completed'] else 'x'}" for m in ms)
+
+    lines = [f"| case | undiagnosed | gated | {shipped} |", "|---|---|---|---|"]
+    it = iter(metrics)
+    for _, _, label in MATRIX:
+        for mode_label, _ in MATRIX_MODES:
+            runs = [[next(it) for _ in range(3)] for _ in range(3)]  # by wheel: (undiagnosed, gated, shipped)
+            cols = [cell([runs[w][k] for w in range(3)]) for k in range(3)]
+            lines.append(f"| {label}, {mode_label} | {cols[0]} | {cols[1]} | {cols[2]} |")
+    return "\n".join(lines)
+
+
 def table(rows: Sequence[tuple[str, str, dict[str, Any]]]) -> str:
     """The Markdown table of the measured metrics."""
     lines = [
@@ -114,7 +183,22 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--full", action="store_true", help="the scenario's own time steps (slower)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs")
+    parser.add_argument("--matrix", action="store_true", help="the 24-case table of the diagnosed-fault rules")
     args = parser.parse_args(argv)
+    if args.matrix:
+        from passivebot.control.ours import CapacityController
+
+        shipped = CapacityController.fault_rule
+        mjobs = matrix_jobs(args.full, shipped)
+        if args.jobs > 1:
+            with ProcessPoolExecutor(args.jobs) as pool:
+                metrics = list(pool.map(_run_rule, mjobs))
+        else:
+            metrics = [_run_rule(j) for j in mjobs]
+        steps = "1 ms plant, 5 ms control" if args.full else "5 ms plant and control"
+        print(f"Diagnosed brake faults ({steps}); rms heading error (°), wheels 0 / 1 / 2, x = not finished.\n")
+        print(matrix_table(metrics, shipped))
+        return
     work = jobs(args.full)
     more = arrangement_jobs(args.full)
     if args.jobs > 1:
