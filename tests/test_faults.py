@@ -1,11 +1,11 @@
 """Plant faults and their compensation: encoder dropout, diagnosed brake failures in the plan.
 
-Design (documented in :func:`passivebot.control.fault_compensation` and the module docstring of
-:mod:`passivebot.control.ours`): a brake failure is a *diagnosed* fault declared in the shared
-plan (``brakes.faults[i].diagnosed``), so every robot knows it without messages; where it was
-measured not to hurt (two robots, a brake that gives nothing) the robots without a fault share
-the moment of the failed robot's virtual force, exactly as eq. 21–23 share the moment of a
-robot that cannot generate its force; every other diagnosed fault runs as undiagnosed.
+Design (documented in the module docstring of :mod:`passivebot.control.ours`): a brake failure
+is a *diagnosed* fault declared in the shared plan (``brakes.faults[i].diagnosed``), so every
+robot knows it without messages. The shipped rule (``"integral"``) then adds a heading integral
+to the moment the robots without a fault make (clamped, held where the robot's brakes cannot
+follow, leaking); ``"gated"`` (the former default, selectable) shares the failed robot's
+moment where that was measured not to hurt (two robots, a brake that gives nothing).
 """
 
 from __future__ import annotations

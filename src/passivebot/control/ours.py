@@ -29,42 +29,89 @@ table of variants, ``tools/controller_variants.py``, shows the same in five pert
 A first design (the part of each force a brake can give under a half-plane model, shares by
 capacity) was measured worse than the paper one behind the other, and is not shipped.
 
-3. **Diagnosed brake faults** (:attr:`CapacityController.fault_rule`, :func:`fault_compensation`).
-   A failed brake is declared in the shared plan (``Plan.faults``; no messages, no inference
-   from the object's response). Shipped (``"gated"``): with two robots and a brake that gives
+3. **Diagnosed brake faults** (:attr:`CapacityController.fault_rule`). A failed brake is
+   declared in the shared plan (``Plan.faults``; no messages, no inference from the object's
+   response). Shipped (``"integral"``): while a diagnosed fault is in force, every robot adds
+   to its desired moment a heading integral that builds up whatever moment is missing from
+   its effect on the heading, instead of predicting it (the moment the failed robot loses
+   depends on its yaw, which the others cannot observe):
+
+   ``M_I = K_I * integral of e_theta dt``, ``e_theta = theta_d - theta_o_hat`` (desired minus
+   estimated heading), ``K_I = K_theta / T_i``, ``K_theta = k_p sum_i |s_i|^2``,
+   ``T_i = 4 k_d / k_p``.
+
+   ``K_theta`` is the rotational stiffness the PD of eq. 16 gives the object (a turn by
+   ``delta theta`` moves robot ``i`` by ``|s_i| delta theta``); ``T_i`` is four times the PD's
+   own time constant ``k_d / k_p`` (0.4 s in the scenarios, so 1.6 s: the integral does not
+   fight the PD's transient yet builds within one bend of the 20 s path; the usual PID rule
+   ``T_i = 4 T_d``). ``M_I`` is shared like ``N_un`` (eqs. 22–23) by the robots without a fault
+   with a lever arm, each along its ``p_k / |p_k|``, and realised by their own brakes through
+   :func:`moment_weighted_projection`; the failed robot takes none. Anti-windup: ``|M_I|`` is
+   clamped at ``sum_j |F_v_j| |p_j|`` over the failed robots (never more than their whole
+   virtual force could give about the representative point); a robot does not integrate
+   while the object moves slower than 0.05 m/s (a brake makes no moment without motion) or
+   while its own brakes fell short of its moment at the last step in the direction the error
+   asks for (conditional integration on its own polygon, which it knows exactly), and then
+   ``M_I`` leaks with time constant ``T_i``. Each robot integrates its own estimate, so no
+   message is needed. Without a diagnosed fault nothing changes (the same bits,
+   ``tests/test_faults.py``); the compiled step leaves every step from the fault's time to this
+   Python code (:meth:`CapacityController.acted_faults`), so results do not depend on numba.
+
+   Measured on 24 cases (``tools/fault_table.py --matrix``: 5 ms plant and control; wheel 0,
+   1, 2 of one robot stuck at 0 or at 2 N m from t = 0: robot 0 side by side (``paper``) and
+   in front (``paper-inline``), the front robot 0 and the rear robot 2 of ``three-robots``);
+   rms heading error in degrees for wheels 0 / 1 / 2, x = not finished:
+
+   =====================  =========================  ========================  ==========================
+   case                   undiagnosed                gated (former default)    integral (shipped)
+   =====================  =========================  ========================  ==========================
+   paper, at 0            1.15 / 1.34 / 4.07         1.16 / 1.31 / 4.07        1.22 / 1.88 / 3.82
+   paper, 2 N m           1.11 / 0.94 / 1.12         1.11 / 0.94 / 1.12        1.04 / 0.92 / 1.00
+   inline, at 0           41.3x / 44.1x / 21.5       17.0x / 28.2x / 6.79      24.7x / 19.1x / 4.05
+   inline, 2 N m          1.10 / 1.00 / 1.11         1.10 / 1.00 / 1.11        0.94 / 0.99 / 1.13
+   three, front, at 0     6.66 / 3.98 / 1.42         6.66 / 3.98 / 1.42        8.49 / 3.35 / 1.32
+   three, front, 2 N m    1.11 / 1.16 / 1.30         1.11 / 1.16 / 1.30        1.11 / 1.15 / 1.30
+   three, rear, at 0      3.51 / 17.4 / 3.48         3.51 / 17.4 / 3.48        1.40 / 1.29 / 1.41
+   three, rear, 2 N m     2.33 / 2.49 / 1.69         2.33 / 2.49 / 1.69        0.86 / 0.92 / 1.39
+   =====================  =========================  ========================  ==========================
+
+   Against undiagnosed (5 % either way counts as no change) the integral gains in 15 cases,
+   hurts in 3 and makes none that finished fail: the rear robot of three (whose two healthy
+   robots have the long lever arms: 3.51° -> 1.40°, 17.4° -> 1.29°, 2.33° -> 0.86°), the inline
+   wheel 2 (21.5° -> 4.05°, gated 6.79°), and small gains at 2 N m. It hurts side by side with
+   wheel 0 and 1 released (1.15° -> 1.22°, 1.34° -> 1.88°: the one healthy robot, at 0.25 m, must
+   brake harder to make the moment, and its extra lateral force costs heading elsewhere) and
+   the three-robot front wheel 0 (6.66° -> 8.49°: the rear robot alone falls short on the bend,
+   the integral is held, then builds up when its brakes can follow and overshoots). Against
+   ``gated`` it is better in 14 cases and worse in 4 (these three and inline wheel 0, lost
+   either way, 17.0x -> 24.7x). ``T_i`` was chosen before the matrix and kept for every case
+   (the same ratio serves every arrangement because ``K_theta`` scales with the plan's
+   geometry); a slower integral, ``T_i = 10 k_d / k_p`` (4 s), measured on the same matrix
+   gains in 11 and hurts in 2 (paper wheel 1 at 0 1.52°, three front wheel 0 at 0 7.84°), none
+   failing, but gives up most of the large gains' margin (inline wheel 2 8.20°, wheel 0/1
+   27.3x / 21.0x; three rear at 0 1.30 / 1.36 / 1.63), so it is not shipped.
+
+   ``"gated"`` (the former default, selectable): with two robots and a brake that gives
    nothing (stuck at 0), the robots without a fault share the moment of the failed robot's
-   virtual force; every other diagnosed fault runs exactly as undiagnosed (compiled step
-   included: the same bits, ``tests/test_faults.py``). Measured on 24 cases (5 ms plant and
-   control as ``tools/fault_table.py``; wheel 0, 1, 2 of one robot stuck at 0 or at 2 N m
-   from t = 0: robot 0 side by side (``paper``) and in front (``paper-inline``), the front
-   robot 0 and the rear robot 2 of ``three-robots``); rms heading error in degrees for wheels
-   0 / 1 / 2, x = not finished; ``gated`` is ``share`` in the rows marked ``*``, undiagnosed
-   in the others:
+   virtual force (:func:`fault_compensation`); every other diagnosed fault runs exactly as
+   undiagnosed. ``"share"`` (that for every fault, measured on the same matrix: wheels 0 / 1 /
+   2; paper at 0 1.16 / 1.31 / 4.07, at 2 N m 1.11 / 0.94 / 1.12; inline at 0 17.0x / 28.2x /
+   6.79, at 2 N m 0.95 / 1.55 / 1.25; three front at 0 16.2x / 15.3x / 1.65, at 2 N m 1.09 /
+   1.54 / 1.66; three rear at 0 12.5x / 30.7x / 4.25, at 2 N m 0.87 / 2.48 / 1.49) gains in 6,
+   hurts in 10 and makes 4 that finished fail: with three robots the healthy robots' own PD
+   terms already steer the pose, so the take-over double counts, and a brake stuck at 2 N m
+   still brakes, so giving its whole moment away over-corrects. The integral has neither
+   problem: it answers only the heading error that is left. ``"gated-integral"`` (gated's
+   share and the integral) is selectable, not measured on the matrix.
 
-   =====================  =========================  ========================  ==========================
-   case                   undiagnosed                share (former default)    steer (yaw steering)
-   =====================  =========================  ========================  ==========================
-   paper, at 0 *          1.15 / 1.34 / 4.07         1.16 / 1.31 / 4.07        13.6x / 1.73 / 2.62
-   paper, 2 N m           1.11 / 0.94 / 1.12         1.11 / 0.94 / 1.12        12.0x / 11.1x / 11.9x
-   inline, at 0 *         41.3x / 44.1x / 21.5       17.0x / 28.2x / 6.79      31.0x / 16.3x / 40.7x
-   inline, 2 N m          1.10 / 1.00 / 1.11         0.95 / 1.55 / 1.25        4.40x / 4.13x / 3.57x
-   three, front, at 0     6.66 / 3.98 / 1.42         16.2x / 15.3x / 1.65      7.54x / 10.2x / 12.1x
-   three, front, 2 N m    1.11 / 1.16 / 1.30         1.09 / 1.54 / 1.66        2.38x / 2.80x / 2.12x
-   three, rear, at 0      3.51 / 17.4 / 3.48         12.5x / 30.7x / 4.25      4.04x / 3.80 / 4.09x
-   three, rear, 2 N m     2.33 / 2.49 / 1.69         0.87 / 2.48 / 1.49        2.52x / 2.76x / 2.37x
-   =====================  =========================  ========================  ==========================
-
-   ``share`` gains in 6 cases, hurts in 10 and makes 4 that finished undiagnosed fail (all
-   with three robots: their healthy robots' own PD terms already steer the pose, so the
-   take-over double counts); a brake stuck at 2 N m still brakes, so the failed robot still
-   makes much of its force and giving its whole moment away over-corrects (inline, wheel 1 at
-   2 N m: 1.00° -> 1.55°). Gated, it keeps the three gains with two robots and a brake at 0
-   (inline: 21.5° -> 6.79°, and the two lost cases less lost) and the neutral side-by-side
-   rows, gives up three gains at 2 N m that no plan-level test tells from the losses beside
-   them (inline wheel 0 1.10° -> 0.95°, rear wheel 0 2.33° -> 0.87°, rear wheel 2 1.69° ->
-   1.49°), and is never worse than undiagnosed.
-   The part of the failed robot's force that is lost depends on its yaw, which the others
-   cannot observe (its free joint turns by up to 160° on the paper path).
+   Integral variants measured and not shipped (cases named by arrangement, wheel, level):
+   integrating while some healthy robot passes eq. 18 and sharing among those only, clamped at
+   the failed robots' brake capacity and without the speed gate, wound up while the object
+   stood (the robots at rest pass eq. 18 and hold it): three rear wheel 0 at 2 N m 2.33° ->
+   8.11x, three front wheel 0 at 0 6.66° -> 9.84x (and inline wheel 2 4.51°, three rear wheel 1
+   1.61°); with the speed gate and the force clamp it no longer failed but the healthy robots
+   were mostly "unable" on the bends, so it hardly integrated (three rear wheel 1 19.6°,
+   inline wheel 2 4.53°, three front wheel 0 7.01°).
 
    ``steer`` (measured, not shipped; ``"steer"``, ``"steer-share"``, ``"steer-residual"``
    select it): the failed robot, which knows its own fault and its yaw, realises its force on
@@ -106,7 +153,8 @@ capacity) was measured worse than the paper one behind the other, and is not shi
    - predicting the failed wheel's loss assuming the robot aligned with the object: 3.16°.
 
    No rule gains in every case: with two robots the one left cannot brake for both (a whole
-   robot's failure is lost with every controller: 94° undiagnosed, 59-90° with each rule), and
+   robot's failure is lost with every controller: 94° undiagnosed, 59-90° with each
+   feed-forward rule; the integral cannot make a moment the brakes cannot give either), and
    with three the two healthy robots' own PD terms already steer the object's pose.
 """
 
@@ -537,18 +585,26 @@ class CapacityController(RobotController):
     #: error and more human work; see the report).
     moment_priority: ClassVar[float] = 10.0
 
-    #: What a diagnosed brake failure changes (module docstring, item 3). ``"gated"`` (shipped):
-    #: ``"share"`` where it was measured not to hurt (two robots, a brake stuck at 0), nothing
-    #: elsewhere (:meth:`acted_faults`). Measured and not shipped: ``"share"`` the others share
+    #: What a diagnosed brake failure changes (module docstring, item 3). ``"integral"``
+    #: (shipped): the healthy robots make a heading integral (:meth:`heading_integral_gains`).
+    #: ``"gated"`` (the former default): ``"share"`` where it was measured not to hurt (two
+    #: robots, a brake stuck at 0), nothing elsewhere (:meth:`acted_faults`);
+    #: ``"gated-integral"`` both. Measured and not shipped: ``"share"`` the others share
     #: the failed robot's moment; ``"none"`` nothing; ``"realise"`` the failed robot realises
     #: its force on the polygon its live brakes give; ``"steer"`` it also turns its yaw (a
     #: deliberate brake moment) to where that polygon best gives its force; ``"steer-share"``
     #: steer and share; ``"steer-residual"`` steer, and the others share only the moment the
     #: failed robot cannot make at its best yaw.
     fault_rule: ClassVar[str] = "integral"
-    #: The heading integral of the ``"integral"`` rule: integral time in units of the PD's
-    #: ``kd / kp``, its clamp in units of the failed robots' moment capacity, and the leak time
-    #: (in units of the integral time; 0: no leak) while no robot can take the moment.
+    #: The heading integral of the ``"integral"`` rules (module docstring, item 3): integral
+    #: time ``T_i`` in units of the PD's ``kd / kp``; the clamp in units of its bound
+    #: (``integral_bound``: ``"force"`` the failed robots' ``sum |F_v_j| |p_j|``, ``"capacity"``
+    #: their brakes' largest force times ``|p_j|``); the leak time in units of ``T_i`` (0: none)
+    #: while the robot does not integrate; the object speed below which it does not (m/s);
+    #: ``integral_gate`` ``"realised"`` (conditional integration on this robot's own last
+    #: moment shortfall, beyond ``integral_gap_tol`` relative) or ``"eq18"`` (integrate while
+    #: some healthy robot passes eq. 18, share among those only: measured worse, 0.05 m/s gate
+    #: aside: three, rear, wheel 1 at 0 19.6°).
     integral_time_factor: ClassVar[float] = 4.0
     integral_clamp: ClassVar[float] = 1.0
     integral_leak_factor: ClassVar[float] = 1.0
@@ -595,7 +651,9 @@ class CapacityController(RobotController):
         already correct the pose, so a take-over double counts; a brake stuck at a level still
         brakes, so the failed robot still makes much of its force and sharing all of its
         moment over-corrects. Every other diagnosed fault runs as undiagnosed (the compiled
-        step included, so the results are those of the undiagnosed run).
+        step included, so the results are those of the undiagnosed run). The other rules
+        (``"integral"``, the shipped one, included) act on every diagnosed fault, and the
+        compiled step leaves every step from its time on to the reference Python step.
         """
         if self.fault_rule == "none":
             return ()
@@ -653,7 +711,8 @@ class CapacityController(RobotController):
         """``(K_I, M_max)`` of the heading integral: ``K_I = K_theta / T_i`` (N m per rad s) with
         ``K_theta = kp sum |s_i|^2`` the rotational stiffness the PD of eq. 16 gives the object
         and ``T_i = integral_time_factor * kd / kp``; ``M_max`` (N m) the moment the failed
-        robots' brakes could give at most (:meth:`_max_brake_force` times their lever arms)."""
+        robots' brakes could give at most (:func:`_max_brake_force` times their lever arms,
+        the ``"capacity"`` bound; the shipped ``"force"`` bound is computed at each step)."""
         plan = self.plan
         kp = 0.5 * float(np.trace(plan.kp))
         kd = 0.5 * float(np.trace(plan.kd))
