@@ -82,7 +82,10 @@ capacity) was measured worse than the paper one behind the other, and is not shi
    wheel 0 and 1 released (1.15° -> 1.22°, 1.34° -> 1.88°: the one healthy robot, at 0.25 m, must
    brake harder to make the moment, and its extra lateral force costs heading elsewhere) and
    the three-robot front wheel 0 (6.66° -> 8.49°: the rear robot alone falls short on the bend,
-   the integral is held, then builds up when its brakes can follow and overshoots). Against
+   the integral is held, then builds up when its brakes can follow and overshoots; 3.8 ->
+   7.3 cm rms position error, human work 91 -> 100 J). In the two inline cases lost either way
+   the object strays further (39 -> 76 cm, 42 -> 81 cm; human work 33 -> 53 J and 45 J); where
+   it gains it mostly saves work too (three rear wheel 1 at 0: 98 -> 66 J). Against
    ``gated`` it is better in 14 cases and worse in 4 (these three and inline wheel 0, lost
    either way, 17.0x -> 24.7x). ``T_i`` was chosen before the matrix and kept for every case
    (the same ratio serves every arrangement because ``K_theta`` scales with the plan's
@@ -603,8 +606,8 @@ class CapacityController(RobotController):
     #: while the robot does not integrate; the object speed below which it does not (m/s);
     #: ``integral_gate`` ``"realised"`` (conditional integration on this robot's own last
     #: moment shortfall, beyond ``integral_gap_tol`` relative) or ``"eq18"`` (integrate while
-    #: some healthy robot passes eq. 18, share among those only: measured worse, 0.05 m/s gate
-    #: aside: three, rear, wheel 1 at 0 19.6°).
+    #: some healthy robot passes eq. 18, share among those only; measured worse, module
+    #: docstring).
     integral_time_factor: ClassVar[float] = 4.0
     integral_clamp: ClassVar[float] = 1.0
     integral_leak_factor: ClassVar[float] = 1.0
