@@ -92,7 +92,11 @@ capacity) was measured worse than the paper one behind the other, and is not shi
    geometry); a slower integral, ``T_i = 10 k_d / k_p`` (4 s), measured on the same matrix
    gains in 11 and hurts in 2 (paper wheel 1 at 0 1.52°, three front wheel 0 at 0 7.84°), none
    failing, but gives up most of the large gains' margin (inline wheel 2 8.20°, wheel 0/1
-   27.3x / 21.0x; three rear at 0 1.30 / 1.36 / 1.63), so it is not shipped.
+   27.3x / 21.0x; three rear at 0 1.30 / 1.36 / 1.63), so it is not shipped; a faster one,
+   ``T_i = 2 k_d / k_p`` (0.8 s), gains in 16 and hurts in 2 but one of them by 3x (paper
+   wheel 1 at 0 1.34° -> 4.13°; paper at 0 1.28 / 4.13 / 1.28, three front at 0 5.49 / 3.25 /
+   1.29, inline at 0 27.4x / 18.9x / 6.42), so it is not shipped either: 4 sits between a
+   large loss and lost gains.
 
    ``"gated"`` (the former default, selectable): with two robots and a brake that gives
    nothing (stuck at 0), the robots without a fault share the moment of the failed robot's
@@ -105,7 +109,10 @@ capacity) was measured worse than the paper one behind the other, and is not shi
    terms already steer the pose, so the take-over double counts, and a brake stuck at 2 N m
    still brakes, so giving its whole moment away over-corrects. The integral has neither
    problem: it answers only the heading error that is left. ``"gated-integral"`` (gated's
-   share and the integral) is selectable, not measured on the matrix.
+   share and the integral, measured on the matrix: it differs from the integral only with two
+   robots and a brake at 0: paper 1.20 / 1.74 / 3.82, inline 8.64x / 20.4x / 9.82) gains in
+   15 and hurts in 2, but loses half the gain of the one inline case that finishes (4.05° ->
+   9.82°) and costs human work in the lost ones (33 -> 70 J), so it is selectable, not shipped.
 
    Integral variants measured and not shipped (cases named by arrangement, wheel, level):
    integrating while some healthy robot passes eq. 18 and sharing among those only, clamped at
@@ -711,21 +718,17 @@ class CapacityController(RobotController):
         return np.asarray(forces[self.index] + _world_frame(est.heading, comp[self.index]))
 
     def heading_integral_gains(self) -> tuple[float, float]:
-        """``(K_I, M_max)`` of the heading integral: ``K_I = K_theta / T_i`` (N m per rad s) with
+        """``(K_I, T_i)`` of the heading integral: ``K_I = K_theta / T_i`` (N m per rad s) with
         ``K_theta = kp sum |s_i|^2`` the rotational stiffness the PD of eq. 16 gives the object
-        and ``T_i = integral_time_factor * kd / kp``; ``M_max`` (N m) the moment the failed
-        robots' brakes could give at most (:func:`_max_brake_force` times their lever arms,
-        the ``"capacity"`` bound; the shipped ``"force"`` bound is computed at each step)."""
+        and ``T_i = integral_time_factor * kd / kp`` (s; ``kp``, ``kd`` half the gains' traces).
+        ``K_I = 0`` (no integral) when ``kp`` or ``kd`` is 0."""
         plan = self.plan
         kp = 0.5 * float(np.trace(plan.kp))
         kd = 0.5 * float(np.trace(plan.kd))
-        k_theta = kp * float(np.sum(plan.attachments**2))
-        t_i = self.integral_time_factor * (kd / kp if kp > 0.0 else math.inf)
-        k_i = k_theta / t_i if t_i > 0.0 else 0.0
-        arm = np.linalg.norm(plan.r_re, axis=-1)
-        failed = sorted({f.robot for f in plan.faults})
-        m_max = self.integral_clamp * sum(_max_brake_force(plan.robots[j]) * float(arm[j]) for j in failed)
-        return k_i, m_max
+        if kp <= 0.0 or kd <= 0.0:
+            return 0.0, math.inf
+        t_i = self.integral_time_factor * (kd / kp)
+        return kp * float(np.sum(plan.attachments**2)) / t_i, t_i
 
     def _integral_compensation(
         self,
@@ -757,17 +760,19 @@ class CapacityController(RobotController):
         moving = math.hypot(float(est.velocity[0]), float(est.velocity[1])) > self.integral_min_speed
         dt = 0.0 if self._integral_t is None else max(t - self._integral_t, 0.0)
         self._integral_t = t
-        k_i, m_max = self.heading_integral_gains()
+        k_i, t_i = self.heading_integral_gains()
         if self.integral_bound == "force":
-            m_max = self.integral_clamp * float(np.sum(np.linalg.norm(forces_o[failed], axis=-1) * arm[failed]))
+            bound = float(np.sum(np.linalg.norm(forces_o[failed], axis=-1) * arm[failed]))
+        else:  # "capacity": the failed robots' largest brake force about the representative point
+            bound = sum(_max_brake_force(self.plan.robots[j]) * float(arm[j]) for j in faulty)
+        m_max = self.integral_clamp * bound
         e = (ref.heading - est.heading + math.pi) % (2.0 * math.pi) - math.pi
         m = self._heading_integral
         if can and moving and not gap * e > 0.0:
             m = m + k_i * e * dt
-        elif self.integral_leak_factor > 0.0:
-            kd, kp = float(np.trace(self.plan.kd)), float(np.trace(self.plan.kp))
-            tau = self.integral_leak_factor * self.integral_time_factor * kd / kp
-            m *= math.exp(-dt / tau)
+        elif self.integral_leak_factor > 0.0 and math.isfinite(t_i):
+            kp, kd = float(np.trace(self.plan.kp)), float(np.trace(self.plan.kd))
+            m *= math.exp(-dt / (self.integral_leak_factor * self.integral_time_factor * kd / kp))
         m = min(max(m, -m_max), m_max)
         self._heading_integral = m
         return _share_missing(m, p, failed, unable)
