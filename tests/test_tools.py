@@ -79,3 +79,22 @@ def test_variant_table_does_not_bold_a_tie() -> None:
         for c in variants.CONTROLLERS
     ]
     assert "**" not in variants.table(rows)
+
+
+def test_the_fault_matrix_has_24_cases_each_undiagnosed_gated_and_shipped() -> None:
+    jobs = fault_table.matrix_jobs(False, "integral")
+    assert len(jobs) == 24 * 3
+    assert [j[4] for j in jobs[:3]] == [None, "gated", "integral"]
+    cases = {(name, robot, wheel, mode["mode"]) for name, robot, wheel, mode, _, _ in jobs}
+    assert len(cases) == 24
+    for name, robot, wheel, mode, _, _ in jobs[::3]:
+        fault = {"robot": robot, "wheel": wheel, "at": 0.0, **mode}
+        (f,) = load_scenario(name).with_overrides({"brakes.faults": [fault]}).brakes.faults
+        assert (f.robot, f.wheel) == (robot, wheel)
+    # One row per arrangement and level; the columns by rule, the cells by wheel.
+    metrics = [
+        {"rms_orientation_error_deg": float(k), "completed": k % 2 == 0} for k in range(len(jobs))
+    ]
+    rows = fault_table.matrix_table(metrics, "integral").splitlines()
+    assert rows[0] == "| case | undiagnosed | gated | integral |" and len(rows) == 2 + 8
+    assert rows[2] == "| paper, at 0 | 0.00 / 3.00x / 6.00 | 1.00x / 4.00 / 7.00x | 2.00 / 5.00x / 8.00 |"
