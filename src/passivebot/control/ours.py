@@ -76,27 +76,29 @@ capacity) was measured worse than the paper one behind the other, and is not shi
    =====================  =========================  ========================  ==========================
 
    Against undiagnosed (5 % either way counts as no change) the integral gains in 15 cases,
-   hurts in 3 and makes none that finished fail: the rear robot of three (whose two healthy
-   robots have the long lever arms: 3.51° -> 1.40°, 17.4° -> 1.29°, 2.33° -> 0.86°), the inline
-   wheel 2 (21.5° -> 4.05°, gated 6.79°), and small gains at 2 N m. It hurts side by side with
-   wheel 0 and 1 released (1.15° -> 1.22°, 1.34° -> 1.88°: the one healthy robot, at 0.25 m, must
-   brake harder to make the moment, and its extra lateral force costs heading elsewhere) and
-   the three-robot front wheel 0 (6.66° -> 8.49°: the rear robot alone falls short on the bend,
-   the integral is held, then builds up when its brakes can follow and overshoots; 3.8 ->
-   7.3 cm rms position error, human work 91 -> 100 J). In the two inline cases lost either way
-   the object strays further (39 -> 76 cm, 42 -> 81 cm; human work 33 -> 53 J and 45 J); where
-   it gains it mostly saves work too (three rear wheel 1 at 0: 98 -> 66 J). Against
-   ``gated`` it is better in 14 cases and worse in 4 (these three and inline wheel 0, lost
-   either way, 17.0x -> 24.7x). ``T_i`` was chosen before the matrix and kept for every case
-   (the same ratio serves every arrangement because ``K_theta`` scales with the plan's
-   geometry); a slower integral, ``T_i = 10 k_d / k_p`` (4 s), measured on the same matrix
-   gains in 11 and hurts in 2 (paper wheel 1 at 0 1.52°, three front wheel 0 at 0 7.84°), none
-   failing, but gives up most of the large gains' margin (inline wheel 2 8.20°, wheel 0/1
-   27.3x / 21.0x; three rear at 0 1.30 / 1.36 / 1.63), so it is not shipped; a faster one,
-   ``T_i = 2 k_d / k_p`` (0.8 s), gains in 16 and hurts in 2 but one of them by 3x (paper
-   wheel 1 at 0 1.34° -> 4.13°; paper at 0 1.28 / 4.13 / 1.28, three front at 0 5.49 / 3.25 /
-   1.29, inline at 0 27.4x / 18.9x / 6.42), so it is not shipped either: 4 sits between a
-   large loss and lost gains.
+   hurts in 3 and makes none that finished fail: the rear robot of three failing (the front
+   robot, on a 0.9 m arm, takes the moment: 3.51° -> 1.40°, 17.4° -> 1.29°, 2.33° -> 0.86°), the
+   inline wheel 2 (21.5° -> 4.05°, gated 6.79°), and small gains at 2 N m. It hurts side by side
+   with wheel 0 and 1 released (1.15° -> 1.22°, 1.34° -> 1.88°; one healthy robot on a 0.25 m
+   arm, not analysed further) and the three-robot front wheel 0 (6.66° -> 8.49°; traced: on the
+   bend the rear robot's brakes fall short of its moment for seconds, so its integral is held
+   and leaks, then rises to about 58 N m within a second once they can follow, while the error
+   peaks near 17°; 3.8 -> 7.3 cm rms position error, human work 91 -> 100 J). In the two inline
+   cases lost either way the object strays further (39 -> 76 cm, 42 -> 81 cm; human work 33 ->
+   53 J and 45 J); where it gains it mostly saves work too (three rear wheel 1 at 0: 98 -> 66
+   J). Against ``gated`` it is better in 14 cases and worse in 4 (these three and inline wheel
+   0, lost either way, 17.0x -> 24.7x). ``T_i`` was chosen before any run and kept for every
+   case (the same ratio serves every arrangement because ``K_theta`` scales with the plan's
+   geometry); the anti-windup was shaped on 8 of the 24 cases (paper wheels 0, 2 at 0; inline
+   wheels 0, 2 at 0; three front wheels 0, 1 at 0; three rear wheel 1 at 0 and wheel 0 at 2 N m:
+   the variants below), the other 16 were first run with the final rule. A slower integral,
+   ``T_i = 10 k_d / k_p`` (4 s), measured on the same matrix gains in 11 and hurts in 2 (paper
+   wheel 1 at 0 1.52°, three front wheel 0 at 0 7.84°), none failing, but gives up part of the
+   largest gain (inline wheel 2 8.20°, wheels 0 / 1 27.3x / 21.0x; three rear at 0 1.30 / 1.36 /
+   1.63, about the same), so it is not shipped; a faster one, ``T_i = 2 k_d / k_p`` (0.8 s),
+   gains in 16 and hurts in 2 but one of them by 3x (paper wheel 1 at 0 1.34° -> 4.13°; paper at
+   0 1.28 / 4.13 / 1.28, three front at 0 5.49 / 3.25 / 1.29, inline at 0 27.4x / 18.9x / 6.42),
+   so it is not shipped either: 4 sits between a large loss and lost gains.
 
    ``"gated"`` (the former default, selectable): with two robots and a brake that gives
    nothing (stuck at 0), the robots without a fault share the moment of the failed robot's
