@@ -85,9 +85,10 @@ def test_the_fault_matrix_has_24_cases_each_undiagnosed_gated_and_shipped() -> N
     jobs = fault_table.matrix_jobs(False, "integral")
     assert len(jobs) == 24 * 3
     assert [j[4] for j in jobs[:3]] == [None, "gated", "integral"]
-    cases = {(name, robot, wheel, mode["mode"]) for name, robot, wheel, mode, _, _ in jobs}
+    cases = {(name, robot, wheel, mode["mode"]) for name, robot, wheel, mode, _, _, _ in jobs}
     assert len(cases) == 24
-    for name, robot, wheel, mode, _, _ in jobs[::3]:
+    assert all(j[6] == 0.0 for j in jobs) and all(j[6] == 5.0 for j in fault_table.matrix_jobs(False, "x", 5.0))
+    for name, robot, wheel, mode, _, _, _ in jobs[::3]:
         fault = {"robot": robot, "wheel": wheel, "at": 0.0, **mode}
         (f,) = load_scenario(name).with_overrides({"brakes.faults": [fault]}).brakes.faults
         assert (f.robot, f.wheel) == (robot, wheel)

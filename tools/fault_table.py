@@ -20,6 +20,7 @@ Usage::
     python tools/fault_table.py --full     # the scenario's own 1 ms / 5 ms steps (slower)
     python tools/fault_table.py --jobs 1
     python tools/fault_table.py --matrix --jobs 1
+    python tools/fault_table.py --matrix --at 5 --jobs 1   # the faults from t = 5 s
 """
 
 from __future__ import annotations
@@ -113,14 +114,14 @@ MATRIX_MODES: tuple[tuple[str, dict[str, Any]], ...] = (
 )
 
 
-def _run_rule(job: tuple[str, int, int, dict[str, Any], str | None, bool]) -> dict[str, Any]:
+def _run_rule(job: tuple[str, int, int, dict[str, Any], str | None, bool, float]) -> dict[str, Any]:
     """One matrix run: ``rule`` None is the undiagnosed fault, else ours' ``fault_rule``."""
-    name, robot, wheel, mode, rule, full = job
+    name, robot, wheel, mode, rule, full, at = job
     from passivebot.control.ours import CapacityController
     from passivebot.scenario import load_scenario
     from passivebot.sim import simulate
 
-    fault = {"robot": robot, "wheel": wheel, "at": 0.0, "diagnosed": rule is not None, **mode}
+    fault = {"robot": robot, "wheel": wheel, "at": at, "diagnosed": rule is not None, **mode}
     scenario = load_scenario(name)
     if not full:
         scenario = scenario.with_overrides(FAST)
@@ -134,14 +135,17 @@ def _run_rule(job: tuple[str, int, int, dict[str, Any], str | None, bool]) -> di
         CapacityController.fault_rule = shipped
 
 
-def matrix_jobs(full: bool, shipped: str) -> list[tuple[str, int, int, dict[str, Any], str | None, bool]]:
-    """Every matrix case undiagnosed, gated and with the shipped rule (in that order)."""
+def matrix_jobs(
+    full: bool, shipped: str, at: float = 0.0
+) -> list[tuple[str, int, int, dict[str, Any], str | None, bool, float]]:
+    """Every matrix case undiagnosed, gated and with the shipped rule (in that order), the
+    fault from time ``at`` (s)."""
     out = []
     for name, robot, _ in MATRIX:
         for _, mode in MATRIX_MODES:
             for wheel in range(3):
                 for rule in (None, "gated", shipped):
-                    out.append((name, robot, wheel, mode, rule, full))
+                    out.append((name, robot, wheel, mode, rule, full, at))
     return out
 
 
@@ -184,19 +188,23 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--full", action="store_true", help="the scenario's own time steps (slower)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs")
     parser.add_argument("--matrix", action="store_true", help="the 24-case table of the diagnosed-fault rules")
+    parser.add_argument("--at", type=float, default=0.0, help="with --matrix: the faults' time, s")
     args = parser.parse_args(argv)
     if args.matrix:
         from passivebot.control.ours import CapacityController
 
         shipped = CapacityController.fault_rule
-        mjobs = matrix_jobs(args.full, shipped)
+        mjobs = matrix_jobs(args.full, shipped, args.at)
         if args.jobs > 1:
             with ProcessPoolExecutor(args.jobs) as pool:
                 metrics = list(pool.map(_run_rule, mjobs))
         else:
             metrics = [_run_rule(j) for j in mjobs]
         steps = "1 ms plant, 5 ms control" if args.full else "5 ms plant and control"
-        print(f"Diagnosed brake faults ({steps}); rms heading error (°), wheels 0 / 1 / 2, x = not finished.\n")
+        print(
+            f"Diagnosed brake faults from t = {args.at:g} s ({steps}); rms heading error (°), wheels 0 / 1 / 2,"
+            " x = not finished.\n"
+        )
         print(matrix_table(metrics, shipped))
         return
     work = jobs(args.full)
