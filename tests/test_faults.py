@@ -393,8 +393,9 @@ def _run(name: str, robot: int, wheel: int, diagnosed: bool, **overrides: object
     ("name", "robot", "wheel", "bound"),
     [
         # Measured (tools/fault_table.py --matrix): one behind the other, the front robot's
-        # wheel 2 released, 21.5° undiagnosed, 6.79° gated, 4.05° with the integral; three in a
-        # row, the rear robot's wheel 1 released, 17.4° undiagnosed and gated, 1.29°.
+        # wheel 2 released, 21.5° undiagnosed, 6.79° gated, 4.05° with the integral (from
+        # t = 5 s: 3.68° -> 1.80°); three in a row, the rear robot's wheel 1 released, 17.4°
+        # undiagnosed and gated, 1.29° (from t = 0 only: from t = 5 s it loses, 3.49° -> 4.70°).
         ("paper-inline", 0, 2, 0.3),
         ("three-robots", 2, 1, 0.2),
     ],

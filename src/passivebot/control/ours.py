@@ -100,6 +100,31 @@ capacity) was measured worse than the paper one behind the other, and is not shi
    0 1.28 / 4.13 / 1.28, three front at 0 5.49 / 3.25 / 1.29, inline at 0 27.4x / 18.9x / 6.42),
    so it is not shipped either: 4 sits between a large loss and lost gains.
 
+   Held-out check (``tools/fault_table.py --matrix --at 5``: the same 24 cases with the fault
+   from t = 5 s, after the start's 3-5° heading offset has settled; run only after the rule
+   and gains were fixed):
+
+   =====================  =========================  ========================  ==========================
+   case (from t = 5 s)    undiagnosed                gated                     integral (shipped)
+   =====================  =========================  ========================  ==========================
+   paper, at 0            1.24 / 1.70 / 1.23         1.24 / 1.71 / 1.22        1.30 / 1.76 / 1.29
+   paper, 2 N m           1.06 / 0.94 / 1.06         1.06 / 0.94 / 1.06        1.03 / 0.93 / 1.04
+   inline, at 0           4.93 / 38.1x / 3.68        2.23 / 22.3x / 1.15       2.68 / 12.3x / 1.80
+   inline, 2 N m          1.50 / 1.00 / 0.96         1.50 / 1.00 / 0.96        1.34 / 0.98 / 0.97
+   three, front, at 0     1.80 / 4.86 / 5.49         1.80 / 4.86 / 5.49        1.72 / 4.86 / 4.16
+   three, front, 2 N m    1.63 / 1.15 / 1.12         1.63 / 1.15 / 1.12        1.64 / 1.15 / 1.12
+   three, rear, at 0      3.61 / 3.49 / 3.82         3.61 / 3.49 / 3.82        4.73 / 4.70 / 4.98
+   three, rear, 2 N m     0.79 / 0.83 / 2.23         0.79 / 0.83 / 2.23        0.79 / 0.70 / 1.70
+   =====================  =========================  ========================  ==========================
+
+   Here the integral gains in 7 and hurts in 5, none failing; against ``gated`` it is better in
+   5 and worse in 7 (gated keeps more of the inline gain: wheel 2 1.15° against 1.80°). The
+   three-robot rear rows that gained most from t = 0 now lose about 30 % (3.49° -> 4.70°;
+   traced: on the bend after s = 2.6 m the front robot realises the integral's moment, up to
+   30 N m, while the heading error still grows to 14°): part of the t = 0 gain there is the
+   integral removing the initial heading offset, not the fault's moment. The gain that holds in
+   both is the two-robot inline one and the small ones at 2 N m.
+
    ``"gated"`` (the former default, selectable): with two robots and a brake that gives
    nothing (stuck at 0), the robots without a fault share the moment of the failed robot's
    virtual force (:func:`fault_compensation`); every other diagnosed fault runs exactly as
