@@ -2,10 +2,10 @@
 
 Design (documented in the module docstring of :mod:`passivebot.control.ours`): a brake failure
 is a *diagnosed* fault declared in the shared plan (``brakes.faults[i].diagnosed``), so every
-robot knows it without messages. The shipped rule (``"integral"``) then adds a heading integral
-to the moment the robots without a fault make (clamped, held where the robot's brakes cannot
-follow, leaking); ``"gated"`` (the former default, selectable) shares the failed robot's
-moment where that was measured not to hurt (two robots, a brake that gives nothing).
+robot knows it without messages. The shipped rule (``"gated"``) shares the failed robot's
+moment where that was measured not to hurt (two robots, a brake that gives nothing);
+``"integral"`` (measured, selectable) adds a heading integral to the moment the robots without
+a fault make (clamped, held where the robot's brakes cannot follow, leaking).
 """
 
 from __future__ import annotations
@@ -301,7 +301,15 @@ def test_a_released_wheel_leaves_a_segment_across_the_body_that_brakes_the_motio
     np.testing.assert_allclose(along_x, [[0.0, 0.0]], atol=1e-9)  # type: ignore[arg-type]
 
 
-# --- the heading integral (fault_rule "integral", the shipped default) ------------------------
+# --- the heading integral (fault_rule "integral", measured and selectable) ----------------------
+
+
+@pytest.fixture
+def integral_rule(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every capacity controller of the test runs the ``"integral"`` fault rule."""
+    from passivebot.control.ours import CapacityController
+
+    monkeypatch.setattr(CapacityController, "fault_rule", "integral")
 
 
 def _integral_controller(index: int = 1) -> tuple[object, object, object]:
@@ -315,12 +323,10 @@ def _integral_controller(index: int = 1) -> tuple[object, object, object]:
     return c, c.last_estimate, c.last_reference
 
 
+@pytest.mark.usefixtures("integral_rule")
 def test_the_heading_integral_ramps_on_a_constant_error_then_holds_at_its_clamp() -> None:
     import dataclasses
 
-    from passivebot.control.ours import CapacityController
-
-    assert CapacityController.fault_rule == "integral"
     c, est, ref = _integral_controller()
     plan = c.plan  # type: ignore[attr-defined]
     # K_I = K_theta / T_i: K_theta = kp sum |s_i|^2 (the PD's rotational stiffness), T_i = 4 kd / kp.
@@ -351,6 +357,7 @@ def test_the_heading_integral_ramps_on_a_constant_error_then_holds_at_its_clamp(
     assert 10 < steps < 400  # the ramp was seen, and so was the clamp
 
 
+@pytest.mark.usefixtures("integral_rule")
 def test_the_heading_integral_stops_where_the_brakes_cannot_follow_and_leaks() -> None:
     import dataclasses
 
@@ -400,6 +407,7 @@ def _run(name: str, robot: int, wheel: int, diagnosed: bool, **overrides: object
         ("three-robots", 2, 1, 0.2),
     ],
 )
+@pytest.mark.usefixtures("integral_rule")
 def test_the_heading_integral_cuts_the_heading_error_of_a_diagnosed_fault(
     name: str, robot: int, wheel: int, bound: float
 ) -> None:
@@ -420,8 +428,12 @@ def test_an_undiagnosed_fault_runs_the_same_under_every_fault_rule(monkeypatch: 
     assert out[0] == out[1]
 
 
-def test_a_diagnosed_fault_run_does_not_depend_on_numba(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("rule", ["gated", "integral"])
+def test_a_diagnosed_fault_run_does_not_depend_on_numba(rule: str, monkeypatch: pytest.MonkeyPatch) -> None:
     import passivebot._fast as fast
+    from passivebot.control.ours import CapacityController
+
+    monkeypatch.setattr(CapacityController, "fault_rule", rule)
 
     # From the fault's time on the reference Python step runs (FastStep leaves to it every
     # fault the rule acts on), so the compiled and the interpreted runs are the same.

@@ -81,7 +81,7 @@ def test_variant_table_does_not_bold_a_tie() -> None:
     assert "**" not in variants.table(rows)
 
 
-def test_the_fault_matrix_has_24_cases_each_undiagnosed_gated_and_shipped() -> None:
+def test_the_fault_matrix_has_24_cases_each_undiagnosed_gated_and_the_rule_compared() -> None:
     jobs = fault_table.matrix_jobs(False, "integral")
     assert len(jobs) == 24 * 3
     assert [j[4] for j in jobs[:3]] == [None, "gated", "integral"]

@@ -12,7 +12,7 @@ the rear robot).
 docstring of :mod:`passivebot.control.ours`): wheel 0, 1, 2 of one robot stuck at 0 or at 2 N m
 from t = 0, side by side (``paper``, robot 0), one behind the other (``paper-inline``, the front
 robot 0), three in a row (``three-robots``, the front robot 0 and the rear robot 2); rms heading
-error undiagnosed, diagnosed with ``gated`` and with the shipped rule.
+error undiagnosed, diagnosed with ``gated`` (the shipped rule) and with ``--rule`` (default ``integral``).
 
 Usage::
 
@@ -136,30 +136,30 @@ def _run_rule(job: tuple[str, int, int, dict[str, Any], str | None, bool, float]
 
 
 def matrix_jobs(
-    full: bool, shipped: str, at: float = 0.0
+    full: bool, rule: str, at: float = 0.0
 ) -> list[tuple[str, int, int, dict[str, Any], str | None, bool, float]]:
-    """Every matrix case undiagnosed, gated and with the shipped rule (in that order), the
-    fault from time ``at`` (s)."""
+    """Every matrix case undiagnosed, with ``gated`` (the shipped rule) and with ``rule`` (in
+    that order), the fault from time ``at`` (s)."""
     out = []
     for name, robot, _ in MATRIX:
         for _, mode in MATRIX_MODES:
             for wheel in range(3):
-                for rule in (None, "gated", shipped):
-                    out.append((name, robot, wheel, mode, rule, full, at))
+                for r in (None, "gated", rule):
+                    out.append((name, robot, wheel, mode, r, full, at))
     return out
 
 
-def matrix_table(metrics: Sequence[dict[str, Any]], shipped: str) -> str:
+def matrix_table(metrics: Sequence[dict[str, Any]], rule: str) -> str:
     """The Markdown table of the matrix: rms heading error (°) for wheels 0 / 1 / 2, x = not finished."""
 
     def cell(ms: Sequence[dict[str, Any]]) -> str:
         return " / ".join(f"{m['rms_orientation_error_deg']:.2f}{'' if m['completed'] else 'x'}" for m in ms)
 
-    lines = [f"| case | undiagnosed | gated | {shipped} |", "|---|---|---|---|"]
+    lines = [f"| case | undiagnosed | gated | {rule} |", "|---|---|---|---|"]
     it = iter(metrics)
     for _, _, label in MATRIX:
         for mode_label, _ in MATRIX_MODES:
-            runs = [[next(it) for _ in range(3)] for _ in range(3)]  # by wheel: (undiagnosed, gated, shipped)
+            runs = [[next(it) for _ in range(3)] for _ in range(3)]  # by wheel: (undiagnosed, gated, rule)
             cols = [cell([runs[w][k] for w in range(3)]) for k in range(3)]
             lines.append(f"| {label}, {mode_label} | {cols[0]} | {cols[1]} | {cols[2]} |")
     return "\n".join(lines)
@@ -189,12 +189,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel runs")
     parser.add_argument("--matrix", action="store_true", help="the 24-case table of the diagnosed-fault rules")
     parser.add_argument("--at", type=float, default=0.0, help="with --matrix: the faults' time, s")
+    parser.add_argument("--rule", default="integral", help="with --matrix: the rule compared with gated")
     args = parser.parse_args(argv)
     if args.matrix:
-        from passivebot.control.ours import CapacityController
-
-        shipped = CapacityController.fault_rule
-        mjobs = matrix_jobs(args.full, shipped, args.at)
+        mjobs = matrix_jobs(args.full, args.rule, args.at)
         if args.jobs > 1:
             with ProcessPoolExecutor(args.jobs) as pool:
                 metrics = list(pool.map(_run_rule, mjobs))
@@ -205,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             f"Diagnosed brake faults from t = {args.at:g} s ({steps}); rms heading error (°), wheels 0 / 1 / 2,"
             " x = not finished.\n"
         )
-        print(matrix_table(metrics, shipped))
+        print(matrix_table(metrics, args.rule))
         return
     work = jobs(args.full)
     more = arrangement_jobs(args.full)

@@ -30,11 +30,14 @@ A first design (the part of each force a brake can give under a half-plane model
 capacity) was measured worse than the paper one behind the other, and is not shipped.
 
 3. **Diagnosed brake faults** (:attr:`CapacityController.fault_rule`). A failed brake is
-   declared in the shared plan (``Plan.faults``; no messages, no inference from the object's
-   response). Shipped (``"integral"``): while a diagnosed fault is in force, every robot adds
-   to its desired moment a heading integral that builds up whatever moment is missing from
-   its effect on the heading, instead of predicting it (the moment the failed robot loses
-   depends on its yaw, which the others cannot observe):
+   declared in the shared plan (``Plan.faults``; no messages between robots). Shipped:
+   ``"gated"`` (below), the one rule never worse than undiagnosed on the 48 cases measured
+   (the 24 of the matrix with the fault from t = 0, and again from t = 5 s). Measured on the
+   same 48 and selectable: ``"integral"``, which infers the missing moment from the object's
+   response instead of predicting it (the moment the failed robot loses depends on its yaw,
+   which the others cannot observe): while a diagnosed fault is in force, every robot adds to
+   its desired moment a heading integral that builds up whatever moment is missing from its
+   effect on the heading:
 
    ``M_I = K_I * integral of e_theta dt``, ``e_theta = theta_d - theta_o_hat`` (desired minus
    estimated heading), ``K_I = K_theta / T_i``, ``K_theta = k_p sum_i |s_i|^2``,
@@ -63,7 +66,7 @@ capacity) was measured worse than the paper one behind the other, and is not shi
    rms heading error in degrees for wheels 0 / 1 / 2, x = not finished:
 
    =====================  =========================  ========================  ==========================
-   case                   undiagnosed                gated (former default)    integral (shipped)
+   case                   undiagnosed                gated (shipped)           integral
    =====================  =========================  ========================  ==========================
    paper, at 0            1.15 / 1.34 / 4.07         1.16 / 1.31 / 4.07        1.22 / 1.88 / 3.82
    paper, 2 N m           1.11 / 0.94 / 1.12         1.11 / 0.94 / 1.12        1.04 / 0.92 / 1.00
@@ -105,7 +108,7 @@ capacity) was measured worse than the paper one behind the other, and is not shi
    and gains were fixed):
 
    =====================  =========================  ========================  ==========================
-   case (from t = 5 s)    undiagnosed                gated                     integral (shipped)
+   case (from t = 5 s)    undiagnosed                gated (shipped)           integral
    =====================  =========================  ========================  ==========================
    paper, at 0            1.24 / 1.70 / 1.23         1.24 / 1.71 / 1.22        1.30 / 1.76 / 1.29
    paper, 2 N m           1.06 / 0.94 / 1.06         1.06 / 0.94 / 1.06        1.03 / 0.93 / 1.04
@@ -123,9 +126,14 @@ capacity) was measured worse than the paper one behind the other, and is not shi
    traced: on the bend after s = 2.6 m the front robot realises the integral's moment, up to
    30 N m, while the heading error still grows to 14°): part of the t = 0 gain there is the
    integral removing the initial heading offset, not the fault's moment. The gain that holds in
-   both is the two-robot inline one and the small ones at 2 N m.
+   both is the two-robot inline one and the small ones at 2 N m. So the integral is not the
+   default: over the 48 cases it gains in 22 and hurts in 8 (by up to 30 %), where ``gated``
+   gains in 6 (the two-robot inline cases: from t = 0 wheel 2 21.5° -> 6.79° and the two lost
+   ones less lost, 41.3x -> 17.0x and 44.1x -> 28.2x; from t = 5 s wheel 0 4.93° -> 2.23°, wheel
+   2 3.68° -> 1.15°, and the lost wheel 1 38.1x -> 22.3x) and hurts in none. A fault response
+   that is never worse than doing nothing is the one to ship; the integral is the one to study.
 
-   ``"gated"`` (the former default, selectable): with two robots and a brake that gives
+   ``"gated"`` (the default): with two robots and a brake that gives
    nothing (stuck at 0), the robots without a fault share the moment of the failed robot's
    virtual force (:func:`fault_compensation`); every other diagnosed fault runs exactly as
    undiagnosed. ``"share"`` (that for every fault, measured on the same matrix: wheels 0 / 1 /
@@ -622,17 +630,17 @@ class CapacityController(RobotController):
     #: error and more human work; see the report).
     moment_priority: ClassVar[float] = 10.0
 
-    #: What a diagnosed brake failure changes (module docstring, item 3). ``"integral"``
-    #: (shipped): the healthy robots make a heading integral (:meth:`heading_integral_gains`).
-    #: ``"gated"`` (the former default): ``"share"`` where it was measured not to hurt (two
-    #: robots, a brake stuck at 0), nothing elsewhere (:meth:`acted_faults`);
+    #: What a diagnosed brake failure changes (module docstring, item 3). ``"gated"``
+    #: (shipped): ``"share"`` where it was measured not to hurt (two robots, a brake stuck at
+    #: 0), nothing elsewhere (:meth:`acted_faults`). ``"integral"`` (measured, selectable): the
+    #: healthy robots make a heading integral (:meth:`heading_integral_gains`);
     #: ``"gated-integral"`` both. Measured and not shipped: ``"share"`` the others share
     #: the failed robot's moment; ``"none"`` nothing; ``"realise"`` the failed robot realises
     #: its force on the polygon its live brakes give; ``"steer"`` it also turns its yaw (a
     #: deliberate brake moment) to where that polygon best gives its force; ``"steer-share"``
     #: steer and share; ``"steer-residual"`` steer, and the others share only the moment the
     #: failed robot cannot make at its best yaw.
-    fault_rule: ClassVar[str] = "integral"
+    fault_rule: ClassVar[str] = "gated"
     #: The heading integral of the ``"integral"`` rules (module docstring, item 3): integral
     #: time ``T_i`` in units of the PD's ``kd / kp``; the clamp in units of its bound
     #: (``integral_bound``: ``"force"`` the failed robots' ``sum |F_v_j| |p_j|``, ``"capacity"``
