@@ -697,7 +697,7 @@ class CapacityController(RobotController):
         brakes, so the failed robot still makes much of its force and sharing all of its
         moment over-corrects. Every other diagnosed fault runs as undiagnosed (the compiled
         step included, so the results are those of the undiagnosed run). The other rules
-        (``"integral"``, the shipped one, included) act on every diagnosed fault, and the
+        (``"integral"`` included) act on every diagnosed fault, and the
         compiled step leaves every step from its time on to the reference Python step.
         """
         if self.fault_rule == "none":
