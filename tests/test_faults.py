@@ -431,7 +431,7 @@ def test_an_undiagnosed_fault_runs_the_same_under_every_fault_rule(monkeypatch: 
 # Switching numba off in a process that has compiled the kernels leaves the interpreted
 # allocation calling a compiled helper with a list (numba warns of reflected lists); without
 # numba (PASSIVEBOT_NO_NUMBA=1) that helper is plain Python.
-@pytest.mark.filterwarnings("ignore:Encountered the use of a type that is scheduled for deprecation")
+@pytest.mark.filterwarnings(r"ignore:\s*Encountered the use of a type that is scheduled for deprecation")
 @pytest.mark.parametrize("rule", ["gated", "integral"])
 def test_a_diagnosed_fault_run_does_not_depend_on_numba(rule: str, monkeypatch: pytest.MonkeyPatch) -> None:
     import passivebot._fast as fast
