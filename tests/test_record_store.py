@@ -47,7 +47,7 @@ def test_a_mapped_recording_is_the_in_memory_one_bit_for_bit(tmp_path: Path, com
 
 def test_a_mapped_column_grows_past_its_capacity(tmp_path: Path) -> None:
     col = _Column(3, RecordStore(tmp_path))
-    rows = [np.array([i, -i], dtype=float) for i in range(10_000)]  # past RELEASE_ROWS and 3 doublings
+    rows = [np.array([i, -i], dtype=float) for i in range(10_000)]  # past RELEASE_ROWS (4 096) and 3 doublings
     for r in rows:
         col.append(r)
     assert np.array_equal(col.array(), np.array(rows))

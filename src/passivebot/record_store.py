@@ -29,9 +29,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import DTypeLike, NDArray
 
-__all__ = ["RecordSpaceError", "RecordStore"]
+__all__ = ["RELEASE_ROWS", "RecordSpaceError", "RecordStore"]
 
 _PAGE = mmap.PAGESIZE
+#: A mapped column's written rows are released every this many (both loops).
+RELEASE_ROWS = 1 << 12
 
 
 class RecordSpaceError(OSError):

@@ -36,7 +36,7 @@ from passivebot.control import CONTROLLERS, ControlOutput, make_controller
 from passivebot.kinematics import _cross2
 from passivebot.observation import RobotObservation
 from passivebot.plant import Plant, PlantState
-from passivebot.record_store import RecordStore
+from passivebot.record_store import RELEASE_ROWS, RecordStore
 from passivebot.result import Result, compute_metrics
 from passivebot.scenario import (
     Scenario,
@@ -282,11 +282,13 @@ class Simulation:
         rec["brake_force"].append(np.array([o.brake_force for o in outputs]))
         rec["feasible"].append(np.array([o.feasible for o in outputs], dtype=bool))
 
-    def _adopt_records(self, columns: dict[str, NDArray[Any]], control_feasible: NDArray[Any]) -> None:
-        """Take a whole run's recorded columns (:mod:`passivebot.sim_fast`), one array per key."""
+    def _adopt_records(self, columns: dict[str, NDArray[Any]], control_feasible: NDArray[Any], records: int,
+                       controls: int) -> None:
+        """Take a whole run's recorded columns (:mod:`passivebot.sim_fast`), one buffer per key
+        of which the first ``records`` rows (``controls`` for the control steps' flags) are written."""
         for key in _RECORDED:
-            self._rec[key] = _Column.of(columns[key], self.store)
-        self._control_feasible = _Column.of(control_feasible, self.store)
+            self._rec[key] = _Column.of(columns[key], self.store, records)
+        self._control_feasible = _Column.of(control_feasible, self.store, controls)
 
     def _end_compiled(
         self, steps: int, completed: bool, finish_time: float | None, s_now: float, dist: float, lateral: float,
@@ -457,7 +459,8 @@ class _Column:
     values (and so every result) are those of ``np.asarray(list_of_samples)``.
 
     With a mapped :class:`~passivebot.record_store.RecordStore`, the buffer is a file, and
-    every :data:`RELEASE_ROWS` samples the written ones are released from the process.
+    every :data:`~passivebot.record_store.RELEASE_ROWS` samples the written ones are released
+    from the process.
 
     Parameters
     ----------
@@ -470,8 +473,6 @@ class _Column:
 
     #: Preallocate at most this many samples (4 Mi: 11.6 h at 100 Hz), then grow.
     _MAX_PREALLOC = 1 << 22
-    #: A mapped buffer's written samples are released every this many (a few pages each).
-    RELEASE_ROWS = 1 << 12
 
     def __init__(self, capacity: int, store: RecordStore | None = None) -> None:
         self._capacity = min(max(1, int(capacity)), self._MAX_PREALLOC)
@@ -480,10 +481,11 @@ class _Column:
         self._len = 0
 
     @classmethod
-    def of(cls, samples: NDArray[Any], store: RecordStore | None = None) -> _Column:
-        """A column holding ``samples`` (first axis: samples) as its buffer, without a copy."""
+    def of(cls, samples: NDArray[Any], store: RecordStore | None = None, length: int | None = None) -> _Column:
+        """A column holding ``samples`` (first axis: samples) as its buffer, without a copy; its
+        first ``length`` rows (default: all) are the samples, the rest is trimmed by :meth:`array`."""
         col = cls(max(1, samples.shape[0]), store)
-        col._buf, col._len = samples, samples.shape[0]
+        col._buf, col._len = samples, samples.shape[0] if length is None else length
         return col
 
     def __len__(self) -> int:
@@ -497,7 +499,7 @@ class _Column:
             self._resize(2 * self._len)
         self._buf[self._len] = v
         self._len += 1
-        if self._store.mapped and self._len % self.RELEASE_ROWS == 0:
+        if self._store.mapped and self._len % RELEASE_ROWS == 0:
             self._store.release(self._buf, self._len)
 
     def _resize(self, rows: int) -> None:

@@ -33,6 +33,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from passivebot.record_store import RELEASE_ROWS
+
 if TYPE_CHECKING:
     from passivebot.control.controllers import RobotController
     from passivebot.sim import Simulation
@@ -43,8 +45,6 @@ FloatArray = NDArray[np.float64]
 
 #: Plant steps per call of the kernel when progress is reported (about 1 % of the run).
 _CHUNKS = 100
-#: With a mapped record store (``record_dir``), at most this many records a chunk of the loop.
-_RELEASE_RECORDS = 1 << 12
 
 
 def _controllers_packed(controllers: list[RobotController]) -> tuple[Any, ...] | None:
@@ -153,7 +153,7 @@ def run_compiled(
     if store.mapped:
         # Mapped columns are released every few thousand samples, so the loop runs in chunks
         # of that many records (a chunk's call costs about a microsecond).
-        chunk = min(chunk, _RELEASE_RECORDS * sim.record_every)
+        chunk = min(chunk, RELEASE_ROWS * sim.record_every)
     i, code = 0, lk.RUNNING
     while code == lk.RUNNING:
         code, i = lk.closed_loop(
@@ -191,13 +191,7 @@ def run_compiled(
     if code != lk.DONE:
         return False
     n_rec, n_ctrl = int(S[lk.S_NREC]), int(S[lk.S_NCTRL])
-    if store.mapped:  # a view: the file keeps its size until the arrays are gone
-        rec = {key: val[:n_rec] for key, val in rec.items()}
-        cfeas = cfeas[:n_ctrl]
-    else:
-        for val in (*rec.values(), cfeas):  # trim in place (realloc), as the recorder does
-            val.resize((n_rec if val is not cfeas else n_ctrl, *val.shape[1:]), refcheck=False)
-    sim._adopt_records(rec, cfeas)
+    sim._adopt_records(rec, cfeas, n_rec, n_ctrl)  # the recorder trims them (in place, or a view)
     completed = S[lk.S_COMPLETED] != 0.0
     sim._end_compiled(i, completed, float(S[lk.S_FINISH]) if completed else None, float(S[lk.S_NOW]),
                       float(S[lk.S_DIST]), float(S[lk.S_LAT]), float(S[lk.S_HINT]), q, v, levels, torques,
