@@ -242,6 +242,25 @@ def test_compiled_false_runs_the_python_loop(monkeypatch: pytest.MonkeyPatch) ->
     assert calls == []
 
 
+@needs_numba
+def test_the_loop_and_what_it_calls_each_step_count_no_references() -> None:
+    """A compiled function with numba's reference counting on updates the count of every array
+    it passes on, atomically: a third of the paper run's time before the loop went without
+    (loop_kernels' docstring). A kernel put back on ``jit`` would still give the same results,
+    so only this catches it."""
+    from passivebot._fast import arrow_kernels as ak
+    from passivebot._fast import brake_kernels as bk
+    from passivebot._fast import control_kernels as ck
+    from passivebot._fast import loop_kernels as lk
+    from passivebot._fast import plant_kernels as pk
+
+    per_step = [lk.closed_loop, lk.integrate, lk._record, lk._control_step, lk._path_errors, lk._pusher,
+                lk._quantise, lk._wrap_angle, bk.velocity_step_counted, ak.arrow_velocity_step, pk.kinetic_energy,
+                ck._nearest_near, ck._nearest_global, ck._path_at, ck.pairwise_sum]
+    counted = [f.py_func.__name__ for f in per_step if f.targetoptions.get("_nrt", True)]
+    assert counted == []
+
+
 def test_wrap_angle_kernel_is_wrap_angle_bit_for_bit() -> None:
     from passivebot._fast.loop_kernels import _wrap_angle
 

@@ -137,6 +137,7 @@ def run_compiled(
     S[lk.S_HINT] = math.nan
     work, iwork, guess = lk.workspace(n, k)
     pending = np.zeros(2)
+    lw, liw, lbw = lk.loop_buffers(n, k)
     rows = sim.n_steps // sim.record_every + 2
     store = sim.store
     shapes: dict[str, tuple[int, ...]] = {
@@ -164,7 +165,7 @@ def run_compiled(
             sens.encoder_counts, sens.joint_encoder_counts,
             q, v, levels, torques, angles, ws, odo, energy,
             consts, path, grid, tables, scratch, last, hints, res, feasible, commands, human, offset,
-            DEFAULT_WINDOW, S, work, iwork, guess, pending,
+            DEFAULT_WINDOW, S, work, iwork, guess, pending, lw, liw, lbw,
             rec["t"], rec["object_pose"], rec["robot_pose"], rec["wheel_speeds"], rec["brake_commands"],
             rec["brake_torques"], rec["human_force"], rec["kinetic_energy"], rec["human_work"], rec["dissipation"],
             rec["desired_pose"], rec["progress"], rec["position_error"], rec["lateral_error"],

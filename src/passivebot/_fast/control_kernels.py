@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from passivebot._fast import jit, jit_typed
+from passivebot._fast import jit_bare, jit_typed
 from passivebot._fast.alloc_kernels import FACE_SIZE, FACES, project_one
 
 __all__ = ["control_step", "pairwise_sum"]
@@ -69,7 +69,7 @@ def scratch_size(n: int) -> int:
     return E_ROBOTS + 10 * n
 
 
-@jit
+@jit_bare
 def pairwise_sum(a: Any, lo: int, n: int) -> float:
     """``np.sum(a[lo:lo + n])`` in numpy's order (pairwise, 8 accumulators) for ``n <= 128``."""
     if n < 8:
@@ -97,25 +97,25 @@ def pairwise_sum(a: Any, lo: int, n: int) -> float:
     return res
 
 
-@jit
+@jit_bare
 def _pymax(a: float, b: float) -> float:
     """Python's ``max(a, b)``: ``a`` unless ``b > a`` (signed zeros as Python)."""
     return b if b > a else a
 
 
-@jit
+@jit_bare
 def _pymin(a: float, b: float) -> float:
     """Python's ``min(a, b)``."""
     return b if b < a else a
 
 
-@jit
+@jit_bare
 def _clamp(x: float, lo: float, hi: float) -> float:
     """Python's ``min(max(x, lo), hi)``."""
     return _pymin(_pymax(x, lo), hi)
 
 
-@jit
+@jit_bare
 def _bisect_right(a: Any, x: float, lo: int, hi: int) -> int:
     while lo < hi:
         mid = (lo + hi) // 2
@@ -126,7 +126,7 @@ def _bisect_right(a: Any, x: float, lo: int, hi: int) -> int:
     return lo
 
 
-@jit
+@jit_bare
 def _bisect_left(a: Any, x: float, lo: int, hi: int) -> int:
     while lo < hi:
         mid = (lo + hi) // 2
@@ -137,14 +137,14 @@ def _bisect_left(a: Any, x: float, lo: int, hi: int) -> int:
     return lo
 
 
-@jit
+@jit_bare
 def _arc_d2(P: Any, b: int, px: float, py: float, s: float) -> float:
     phi = P[b + 5] + P[b + 4] * s / P[b + 3]
     dx, dy = px - (P[b + 1] + P[b + 3] * math.cos(phi)), py - (P[b + 2] + P[b + 3] * math.sin(phi))
     return dx * dx + dy * dy
 
 
-@jit
+@jit_bare
 def _seg_nearest(P: Any, b: int, px: float, py: float, lo: float, hi: float) -> tuple[float, float]:
     """``Line._nearest_on_scalar`` / ``Arc._nearest_on_scalar`` of the piece at ``P[b]``."""
     if P[b] == 0.0:
@@ -160,7 +160,7 @@ def _seg_nearest(P: Any, b: int, px: float, py: float, lo: float, hi: float) -> 
     return (hi, d_hi) if d_hi < d_lo else (lo, d_lo)
 
 
-@jit
+@jit_bare
 def _path_nearest_on(P: Any, px: float, py: float, lo: float, hi: float) -> tuple[float, float]:
     """``_nearest_on_scalar`` of the whole path (``CompositePath``'s piece search)."""
     nseg = int(P[P_NSEG])
@@ -181,7 +181,7 @@ def _path_nearest_on(P: Any, px: float, py: float, lo: float, hi: float) -> tupl
     return best_s, best_d
 
 
-@jit
+@jit_bare
 def _seg_nearest_global(P: Any, b: int, px: float, py: float, lo: float, hi: float) -> tuple[float, float]:
     """``Line._nearest_on`` / ``Arc._nearest_on`` (the vectorised hooks) for one point, and the
     squared distance there as ``CompositePath._nearest_on`` sums it."""
@@ -197,7 +197,7 @@ def _seg_nearest_global(P: Any, b: int, px: float, py: float, lo: float, hi: flo
     return s, _arc_d2(P, b, px, py, s)
 
 
-@jit
+@jit_bare
 def _nearest_global(P: Any, px: float, py: float) -> float:
     """``Path.nearest(p)`` without a hint: the nearest point of the whole path (first step)."""
     L = P[P_LENGTH]
@@ -216,7 +216,7 @@ def _nearest_global(P: Any, px: float, py: float) -> float:
     return 0.0 if P[P_CLOSED] != 0.0 and s >= L else s
 
 
-@jit
+@jit_bare
 def _cell(P: Any, px: float, py: float, c_lo: float, c_hi: float) -> tuple[float, float]:
     """One cell of :func:`_nearest_near`: its nearest arc length (unwrapped) and squared distance."""
     L = P[P_LENGTH]
@@ -225,7 +225,7 @@ def _cell(P: Any, px: float, py: float, c_lo: float, c_hi: float) -> tuple[float
     return s + lap, d
 
 
-@jit
+@jit_bare
 def _consider(is_min: bool, found: bool, best_k: float, best_d: float, best_s: float, s: float, d: float,
               hint: float) -> tuple[bool, float, float, float]:
     """The reference's choice among local minima: nearest to the hint (to 1e-12), then nearer to p."""
@@ -237,7 +237,7 @@ def _consider(is_min: bool, found: bool, best_k: float, best_d: float, best_s: f
     return found, best_k, best_d, best_s
 
 
-@jit
+@jit_bare
 def _nearest_near(P: Any, grid: Any, px: float, py: float, hint: float, w: float) -> float:
     """``Path._nearest_near1``: the local minimum of the distance nearest to the hint.
 
@@ -285,7 +285,7 @@ def _nearest_near(P: Any, grid: Any, px: float, py: float, hint: float, w: float
     return best_s if found else any_s  # no local minimum cannot happen for a continuous distance
 
 
-@jit
+@jit_bare
 def _round12(x: float) -> float:
     """``np.round(x, 12)`` (Python's ``round(x * 1e12) / 1e12``, both half to even)."""
     y = x * 1e12
@@ -296,7 +296,7 @@ def _round12(x: float) -> float:
     return r / 1e12
 
 
-@jit
+@jit_bare
 def _path_at(P: Any, s: float) -> tuple[float, float, float, float, float, float]:
     """``point``, ``tangent``, ``heading`` and ``curvature`` at ``s``: (x, y, t_x, t_y, heading, kappa)."""
     L = P[P_LENGTH]
@@ -333,7 +333,7 @@ def _path_at(P: Any, s: float) -> tuple[float, float, float, float, float, float
     return x, y, tx, ty, h, kappa
 
 
-@jit
+@jit_bare
 def _rotate(theta: float, x: float, y: float, sign: float) -> tuple[float, float]:
     """``kinematics._rotate`` of one vector: ``R(theta) v`` (sign > 0) or ``R(theta)^T v``."""
     c, s = math.cos(theta), math.sin(theta)
@@ -342,13 +342,13 @@ def _rotate(theta: float, x: float, y: float, sign: float) -> tuple[float, float
     return c * x + s * y, -s * x + c * y
 
 
-@jit
+@jit_bare
 def _sign(x: float) -> float:
     """``np.sign``: 0.0 for either zero."""
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
-@jit
+@jit_bare
 def _edge_point(c: Any, v: int, i: int, S: Any) -> tuple[float, float]:
     """Vertex ``i`` of the polygon at ``c[v]``, mapped by ``S`` (``poly @ S.T``) unless S is None."""
     x, y = c[v + 2 * i], c[v + 2 * i + 1]
@@ -357,7 +357,7 @@ def _edge_point(c: Any, v: int, i: int, S: Any) -> tuple[float, float]:
     return x * S[0] + y * S[1], x * S[2] + y * S[3]
 
 
-@jit
+@jit_bare
 def _nearest_on_polygon(c: Any, v: int, m: int, S: Any, tx: float, ty: float) -> tuple[float, float]:
     """``ours._nearest_on_polygon`` of the polygon of ``m`` vertices at ``c[v]`` (mapped by ``S``)."""
     if m == 1:
@@ -388,7 +388,7 @@ def _nearest_on_polygon(c: Any, v: int, m: int, S: Any, tx: float, ty: float) ->
     return best_x, best_y
 
 
-@jit
+@jit_bare
 def _weighted_projection(C: Any, c: Any, v: int, m: int, arm_x: float, arm_y: float, tx: float,
                          ty: float) -> tuple[float, float]:
     """``ours._moment_weighted_projection`` for a finite priority ``C[C_PRIORITY]``."""
@@ -415,7 +415,7 @@ def _signature(t: Any) -> Any:
                    t.float64, rw, rw)
 
 
-@jit_typed(_signature)
+@jit_typed(_signature, nrt=False)
 def control_step(C: Any, P: Any, grid: Any, table: Any, od: Any, w: Any, joint: float, t: float, last_t: float,
                  last_joint: float, has_last: bool, hint: float, E: Any, res: Any) -> int:
     """One control step of robot ``C[C_INDEX]`` (module docstring); returns a code.

@@ -14,8 +14,16 @@ wheel angles, odometry as :func:`passivebot._fast.plant_kernels.odometry_step`, 
 
 Why by hand: the Python loop spends about 170 µs a step calling these pieces (each already
 compiled or vectorised) through Python objects; here they are one machine-code loop with no
-allocation per step but the small arrays of the kernels it calls. The arithmetic is that of
-the reference in the same order, so the two agree to rounding (the tests compare them).
+allocation at all (its buffers come from :func:`workspace` and :func:`loop_buffers`). The
+arithmetic is that of the reference in the same order, so the two agree to rounding (the
+tests compare them).
+
+Why without reference counting: the loop and everything it calls are compiled with
+:func:`~passivebot._fast.jit_bare` (numba's ``_nrt=False``). With reference counting on, numba
+increments and decrements the count of every array a compiled function passes to another
+(and of every row view such as ``odo[r]``): about 40 atomic updates for one velocity step's
+call alone, which cost a third of the paper run (measured on the same machine, interleaved:
+61-63 ms before, 44.5 ms after, the same bytes recorded). The caller keeps every buffer alive.
 
 Layouts: the loop's scalar state ``S`` is :data:`S_*`; the records are written at row
 ``S[S_NREC]`` of each ``r_*`` array, the control-step feasibility at ``S[S_NCTRL]``.
@@ -31,10 +39,11 @@ import numpy as np
 from passivebot._fast import arrow_kernels as ak
 from passivebot._fast import brake_kernels as bk
 from passivebot._fast import control_kernels as ck
-from passivebot._fast import jit
+from passivebot._fast import jit_bare, view2d
 from passivebot._fast.plant_kernels import kinetic_energy
 
-__all__ = ["DONE", "FALLBACK", "PLANT_STEP", "RUNNING", "S_SIZE", "closed_loop", "integrate", "workspace"]
+__all__ = ["DONE", "FALLBACK", "PLANT_STEP", "RUNNING", "S_SIZE", "closed_loop", "integrate", "loop_buffers",
+           "workspace"]
 
 #: Return codes of :func:`closed_loop`.
 RUNNING, DONE, FALLBACK, PLANT_STEP = 0, 1, 2, 3
@@ -45,8 +54,7 @@ S_SIZE = 8
 
 # The control step compiled for the loop's own (writable, 2-D row) array types; the typed
 # entry of control_kernels accepts read-only 1-D arrays only.
-_control_step = jit(ck.control_step.py_func)  # type: ignore[attr-defined]
-_velocity_step = jit(bk.velocity_step_kernel.py_func)  # type: ignore[attr-defined]
+_control_step = jit_bare(ck.control_step.py_func)  # type: ignore[attr-defined]
 
 #: From this many robots on, the loop's velocity step is the O(n) arrow form
 #: (:mod:`passivebot._fast.arrow_kernels`). Below, the dense kernel: it is the reference's
@@ -71,7 +79,18 @@ def workspace(n: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.zeros(nf), np.zeros(ni, dtype=np.int64), np.full(n * k, bk.NO_GUESS, dtype=np.int64)
 
 
-@jit
+def loop_buffers(n: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The float, integer and boolean buffers :func:`closed_loop` works in, ``n`` robots, ``k`` wheels.
+
+    Floats, in order: the human's force (1, 2), the flat brake levels, the step's impulses and
+    wheel speeds (``n k`` each), ``v+`` and ``v_f`` (``n + 3`` each), the six step energies.
+    Integers: the previous step's partition (``n k``); booleans: the stuck wheels (``n k``).
+    """
+    m, N = n * k, n + 3
+    return np.zeros(8 + 3 * m + 2 * N), np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.bool_)
+
+
+@jit_bare
 def _quantise(angle: float, counts: int) -> float:
     """:func:`passivebot.plant.sensors.quantise` of one angle."""
     if counts == 0:
@@ -80,7 +99,7 @@ def _quantise(angle: float, counts: int) -> float:
     return math.floor(angle / res) * res
 
 
-@jit
+@jit_bare
 def _wrap_angle(x: float) -> float:
     """:func:`passivebot.sim.wrap_angle`: ``math.remainder(x, 2 pi)`` by CPython's own algorithm
     (exact: ``np.fmod`` is C fmod, exact and the correction is a Sterbenz subtraction), ``-pi`` as ``pi``."""
@@ -98,7 +117,7 @@ def _wrap_angle(x: float) -> float:
     return math.pi if a == -math.pi else a
 
 
-@jit
+@jit_bare
 def _path_errors(P: Any, grid: Any, px: float, py: float, hint: float, window: float) -> tuple[float, float, float]:
     """:func:`passivebot.sim.path_errors`: ``(s, distance, lateral)``; ``hint`` NaN: no hint."""
     if math.isnan(hint):
@@ -110,7 +129,7 @@ def _path_errors(P: Any, grid: Any, px: float, py: float, hint: float, window: f
     return s, math.hypot(dx, dy), tx * dy - ty * dx
 
 
-@jit
+@jit_bare
 def _pusher(Hc: Any, theta: float, vx: float, vy: float, omega: float) -> tuple[float, float]:
     """:meth:`passivebot.human.Pusher.force` along the heading, without noise or speed changes.
 
@@ -127,7 +146,7 @@ def _pusher(Hc: Any, theta: float, vx: float, vy: float, omega: float) -> tuple[
     return m * ex + 0.0, m * ey + 0.0
 
 
-@jit
+@jit_bare
 def closed_loop(
     i0: int, i1: int, n_steps: int, control_every: int, record_every: int, dt: float, finish_s: float,
     attachments: Any, body_inertia: Any, wheel_jacobians: Any, object_mass: float, object_inertia: float,
@@ -137,7 +156,7 @@ def closed_loop(
     q: Any, v: Any, levels: Any, torques: Any, angles: Any, ws: Any, odo: Any, energy: Any,
     C: Any, P: Any, grid: Any, tables: Any, scratch: Any, last: Any, hints: Any, res: Any, feasible: Any,
     commands: Any, Hc: Any, heading_offset: float, window: float, S: Any, work: Any, iwork: Any, guess: Any,
-    pending: Any,
+    pending: Any, lw: Any, liw: Any, lbw: Any,
     r_t: Any, r_obj: Any, r_robot: Any, r_ws: Any, r_cmd: Any, r_tau: Any, r_force: Any, r_ke: Any,
     r_work: Any, r_diss: Any, r_des: Any, r_prog: Any, r_pos: Any, r_lat: Any, r_virt: Any, r_brake: Any,
     r_feas: Any, r_orient: Any, r_cfeas: Any,
@@ -154,7 +173,8 @@ def closed_loop(
     place; so are the controllers' ``last`` (n, 3: last time, last joint reading, has one),
     ``hints`` (arc-length hints, NaN: none), ``scratch``, ``res``, ``feasible`` and the held
     ``commands``, and ``S``. ``work`` and ``iwork`` are the velocity step's scratch and
-    ``guess`` its warm start, kept from step to step (:func:`workspace`).
+    ``guess`` its warm start, kept from step to step (:func:`workspace`); ``lw``, ``liw`` and
+    ``lbw`` are the loop's own buffers (:func:`loop_buffers`).
 
     :data:`PLANT_STEP`: the compiled velocity step left step ``i`` to the reference
     (:func:`passivebot._fast.brake_kernels.velocity_step_kernel`'s fallback; from
@@ -167,15 +187,16 @@ def closed_loop(
     n, k = levels.shape
     N = q.shape[0]
     nf = fail_robot.shape[0]
-    forces = np.zeros((1, 2))
-    flat_levels = np.empty(n * k)
-    out_v = np.empty(N)
-    out_imp = np.empty(n * k)
-    out_ws = np.empty(n * k)
-    out_vfree = np.empty(N)
-    out_stick = np.empty(n * k, dtype=np.bool_)
-    out_en = np.empty(6)
-    prev_guess = np.empty(n * k, dtype=np.int64)
+    m = n * k
+    forces = view2d(lw, 0, 1, 2)
+    flat_levels = lw[2 : 2 + m]
+    out_imp = lw[2 + m : 2 + 2 * m]
+    out_ws = lw[2 + 2 * m : 2 + 3 * m]
+    out_v = lw[2 + 3 * m : 2 + 3 * m + N]
+    out_vfree = lw[2 + 3 * m + N : 2 + 3 * m + 2 * N]
+    out_en = lw[2 + 3 * m + 2 * N : 8 + 3 * m + 2 * N]
+    prev_guess = liw[:m]
+    out_stick = lbw[:m]
     i = i0
     # i % control_every and i % record_every, kept as counters (an integer division costs
     # tens of cycles; a step at n = 2 is a few thousand)
@@ -252,7 +273,7 @@ def closed_loop(
                 for r in range(n * k):
                     guess[r] = prev_guess[r]
         if status != 0:
-            status = _velocity_step(q, v, flat_levels, forces, dt, attachments, body_inertia, wheel_jacobians,
+            status, _ = bk.velocity_step_counted(q, v, flat_levels, forces, dt, attachments, body_inertia, wheel_jacobians,
                                     object_mass, object_inertia, handles, rolling, joint_damping, joint, damped,
                                     out_v, out_vfree, out_imp, out_ws, out_stick, out_en, work, iwork, guess)
         if status != 0:
@@ -266,7 +287,7 @@ def closed_loop(
     return RUNNING, i
 
 
-@jit
+@jit_bare
 def integrate(
     dt: float, vp: Any, impulses: Any, speeds: Any, energies: Any, q: Any, v: Any, torques: Any, angles: Any,
     ws: Any, odo: Any, energy: Any, body_from_wheels: Any, encoder_counts: int,
@@ -308,7 +329,7 @@ def integrate(
     energy[3] = energy[3] + energies[5]
 
 
-@jit
+@jit_bare
 def _record(
     row: int, t: float, q: Any, v: Any, ws: Any, commands: Any, torques: Any, fx: float, fy: float, energy: Any,
     S: Any, P: Any, heading_offset: float, attachments: Any, body_inertia: Any, object_mass: float,
