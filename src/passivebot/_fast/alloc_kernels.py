@@ -121,7 +121,7 @@ def project_one(c: Any, w0: float, w1: float, w2: float, px: float, py: float) -
     return inside, f0, f1, t0, t1, t2
 
 
-@jit_typed(_one_signature)
+@jit_typed(_one_signature, nrt=False)
 def allocate_into(c: Any, w: Any, fv: Any, out: Any) -> int:
     """One problem: ``out[0:10]`` = force (2), assist (2), torques (3), commands (3).
 
@@ -154,7 +154,7 @@ def interpreted_into(c: list[float], w: FloatArray, fv: FloatArray, out: FloatAr
     return code
 
 
-@jit_typed(_batch_signature)
+@jit_typed(_batch_signature, nrt=False)
 def allocate_batch(
     c: FloatArray,
     w: FloatArray,
