@@ -273,9 +273,10 @@ def closed_loop(
                 for r in range(n * k):
                     guess[r] = prev_guess[r]
         if status != 0:
-            status, _ = bk.velocity_step_counted(q, v, flat_levels, forces, dt, attachments, body_inertia, wheel_jacobians,
-                                    object_mass, object_inertia, handles, rolling, joint_damping, joint, damped,
-                                    out_v, out_vfree, out_imp, out_ws, out_stick, out_en, work, iwork, guess)
+            status, _ = bk.velocity_step_counted(q, v, flat_levels, forces, dt, attachments, body_inertia,
+                                                 wheel_jacobians, object_mass, object_inertia, handles, rolling,
+                                                 joint_damping, joint, damped, out_v, out_vfree, out_imp, out_ws,
+                                                 out_stick, out_en, work, iwork, guess)
         if status != 0:
             pending[0], pending[1] = fx, fy
             return PLANT_STEP, i  # the caller takes this plant step by the reference and resumes at i + 1
