@@ -5,13 +5,14 @@ Each sweep runs in a fresh process (``python -c``), through the public ``run_swe
 sweep -j N`` would: both pay the pool's start-up (the fork server importing the simulation and
 loading the compiled kernels), and neither inherits it from the other.
 
-The cases: 3 human speeds x 4 durations (150 to 450 s on a 60 m x 40 m looping path, 196 m
-long, so the cases differ in length; the fastest human finishes the lap in about 390 s, which
-only shortens that case) = 12 cases, ~3 500 simulated seconds, ~15 s of work on one core with
-the compiled closed loop (about 4 µs a step). The earlier sets (6 to
-15 s on the paper path, sized for the Python loop's 170 µs step) now take well under a second
-of work against ~1 s of serial start-up, which alone would cap the efficiency; this set keeps
-the start-up near a fifteenth of the work and the bench under a minute.
+The cases: 6 human speeds (0.2 to 0.5 m/s) x 4 durations (150 to 450 s on a 60 m x 40 m
+looping path, 196 m long, so the cases differ in length; the fastest human finishes the lap in
+about 390 s, which only shortens that case) = 24 cases, ~7 000 simulated seconds, about 12 s of
+work on one core with the compiled closed loop (about 1.6 µs a step). The start-up (~0.9 s)
+is serial, so it caps the efficiency by itself: the set is sized to keep it near a fifteenth of
+the work. The earlier sets were sized for slower steps: 6 to 15 s on the paper path for the
+Python loop's 170 µs step, then 12 of these cases for a 4 µs step, which at 1.6 µs were 5.5 s
+of work against 0.9 s of start-up (an efficiency of 0.88 at best, on an idle machine).
 
 Supporting figures: ``sweep_startup_s`` (the 1-worker wall time not spent in cases: pool
 start-up and the per-case writes) and ``sweep_case_slowdown`` (mean wall time of a case on 2
@@ -50,7 +51,7 @@ def sweep_run(workers: int, speeds: str, durations: str) -> dict[str, float]:
 
 
 def run(tiny: bool = False) -> dict[str, float]:
-    speeds, durations = ("0.3,0.4", "0.1") if tiny else ("0.2,0.35,0.5", "150,250,350,450")
+    speeds, durations = ("0.3,0.4", "0.1") if tiny else ("0.2,0.25,0.3,0.35,0.4,0.5", "150,250,350,450")
     r1 = sweep_run(1, speeds, durations)
     r2 = sweep_run(2, speeds, durations)
     return {
