@@ -125,10 +125,12 @@ def simulate_step_seconds(n: int, steps: int, repeat: int, controller: str = "di
     return (t_long - t_short) / steps
 
 
-def realtime_factor(duration: float | None, repeat: int = 3) -> float:
+def realtime_factor(duration: float | None, repeat: int = 10) -> float:
     """Simulated seconds per wall second of ``simulate(paper)`` (full duration unless given),
-    the best of ``repeat`` whole calls (one call is about 50 ms, which one disturbance moved by
-    20 % between two bench runs)."""
+    the best of ``repeat`` whole calls. One call is about 35 ms; on these VMs a disturbance
+    slows such calls by up to 1.7x for seconds at a time (a pure arithmetic kernel timed beside
+    them barely moves, so it is the caches, shared with the neighbours), and three calls often
+    fell inside one; ten cost a third of a second."""
     from passivebot.scenario import load_scenario
     from passivebot.sim import simulate
 
