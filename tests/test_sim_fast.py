@@ -183,7 +183,6 @@ def test_final_state_is_the_python_loops(monkeypatch: pytest.MonkeyPatch) -> Non
 @pytest.mark.parametrize(
     "overrides",
     [
-        {"sensors": {"wheel_speed_noise_std": 0.01}},
         {"sensors": {"encoder_dropout": 0.05}},
         {"human": {"model": "pusher", "speed": 0.3, "gain": 150.0, "max_force": 60.0, "noise": {"std": 1.0}}},
         {"human": {"model": "steering", "speed": 0.3, "gain": 150.0, "max_force": 60.0}},
@@ -202,11 +201,57 @@ def test_uncovered_cases_are_declined_and_left_untouched(overrides: dict[str, An
     assert len(sim._rec["t"]) == 0
 
 
+NOISY = {"sensors": {"wheel_speed_noise_std": 0.01, "joint_angle_noise_std": 0.002,
+                     "odometry_increment_noise_std": 0.0005}}
+
+
 @needs_numba
-def test_a_step_left_to_the_reference_reruns_the_whole_run_in_python(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("name", ["paper", "paper-inline", "three-robots"])
+def test_noisy_sensors_draw_the_python_loops_numbers_bit_for_bit(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
+    """The compiled loop draws each reading's noise from the plant's generator in the Python
+    loop's order (every wheel, then every joint, at a control step; the odometry increments each
+    plant step), so with the dense kernel (below six robots) every recorded value is the same
+    but the kinetic energy (the loop's closed form, not the matrix product: 1e-16 relative)."""
+    sc = load_scenario(name).with_overrides({"duration": 4.0, **NOISY})
+    ref = _reference(monkeypatch, sc)
+    calls = _used(monkeypatch)
+    new = simulate(sc)
+    assert calls == [True]
+    for key in COLUMNS:
+        if key != "kinetic_energy":
+            np.testing.assert_array_equal(getattr(new, key), getattr(ref, key), err_msg=key)
+    _assert_same(ref, new)
+    clean = simulate(sc.with_overrides({"sensors": {"wheel_speed_noise_std": 0.0, "joint_angle_noise_std": 0.0,
+                                                    "odometry_increment_noise_std": 0.0}}))
+    assert not np.array_equal(clean.brake_commands, new.brake_commands)  # the noise did act
+
+
+@needs_numba
+def test_the_compiled_loop_leaves_the_plants_generator_where_the_python_loop_does() -> None:
+    from passivebot.control import make_controller
+
+    sc = load_scenario("paper").with_overrides({"duration": 1.0, **NOISY})
+    sims = [Simulation(sc), Simulation(sc)]
+    ctrls = [[make_controller(s.controller, s.plan, j) for j in range(s.n_robots)] for s in sims]
+    assert sim_fast.run_compiled(sims[0], ctrls[0])
+    ref, controllers = sims[1], ctrls[1]
+    for c in controllers:
+        c.reset()
+    while not ref.done:
+        if ref.control_due:
+            ref.apply([c.step(o) for c, o in zip(controllers, ref.observations(), strict=True)])
+        ref.advance()
+    assert sims[0].plant.rng.bit_generator.state == ref.plant.rng.bit_generator.state
+
+
+@needs_numba
+@pytest.mark.parametrize("noisy", [False, True])
+def test_a_step_left_to_the_reference_reruns_the_whole_run_in_python(monkeypatch: pytest.MonkeyPatch,
+                                                                     noisy: bool) -> None:
+    """With noisy sensors the plant's generator is put back first, so the rerun draws the same noise."""
     from passivebot._fast import loop_kernels as lk
 
-    sc = load_scenario("paper").with_overrides({"duration": 1.0})
+    sc = load_scenario("paper").with_overrides({"duration": 1.0, **(NOISY if noisy else {})})
     ref = _reference(monkeypatch, sc)
     real = lk.closed_loop
 

@@ -15,12 +15,14 @@ Python loop, which stays the reference, runs:
   no diagnosed fault);
 * a :class:`~passivebot.human.Pusher` pushing along the heading, with no force noise and
   no speed variation;
-* sensors without noise or dropout (encoder quantisation, the odometry radius error, brake
-  lag and failed brakes are all covered).
+* sensors without encoder dropout (wheel-speed, joint-angle and odometry noise, encoder
+  quantisation, the odometry radius error, brake lag and failed brakes are all covered: the
+  noise is drawn from the plant's own generator in the Python loop's order, the same numbers).
 
 A step the compiled code leaves to the reference (a controller's fallback, a command outside
 ``[0, tau_max]``, a brake step the compiled solver does not finish) makes the whole run start
-again in Python, so a result never mixes the two. The agreement with the Python loop is to
+again in Python, so a result never mixes the two (the plant's generator is put back where it
+was, so the Python run draws the same noise). The agreement with the Python loop is to
 rounding (``tests/test_sim_fast.py``).
 """
 
@@ -97,13 +99,9 @@ def run_compiled(
         return False
     p = sim.params
     sens = p.sensors
-    if (
-        sens.wheel_speed_noise > 0.0
-        or sens.joint_angle_noise > 0.0
-        or sens.odometry_increment_noise > 0.0
-        or sens.encoder_dropout > 0.0
-        or p.n_wheels != 3
-    ):
+    rng = sim.plant.rng
+    noisy = sens.wheel_speed_noise > 0.0 or sens.joint_angle_noise > 0.0 or sens.odometry_increment_noise > 0.0
+    if sens.encoder_dropout > 0.0 or p.n_wheels != 3 or (noisy and rng is None):
         return False
     human = _human_packed(sim)
     offset = _heading_offset(sim.plan.orientation)  # the controllers' own test: one law
@@ -138,6 +136,10 @@ def run_compiled(
     work, iwork, guess = lk.workspace(n, k)
     pending = np.zeros(2)
     lw, liw, lbw = lk.loop_buffers(n, k)
+    noise = np.array([sens.wheel_speed_noise, sens.joint_angle_noise, sens.odometry_increment_noise])
+    if rng is None:
+        rng = np.random.default_rng(0)  # never drawn from: every noise is 0
+    rng_start = rng.bit_generator.state
     rows = sim.n_steps // sim.record_every + 2
     store = sim.store
     shapes: dict[str, tuple[int, ...]] = {
@@ -162,7 +164,7 @@ def run_compiled(
             model.s, model.body_inertia, model.wheel_jacobians, model.object_mass, model.object_inertia,
             model.handles, model.rolling, model.joint_damping, model.joint, model.has_damping,
             tau_max, p.brake_time_constant, fail_robot, fail_wheel, fail_zero, fail_value, fail_start, bfw,
-            sens.encoder_counts, sens.joint_encoder_counts,
+            sens.encoder_counts, sens.joint_encoder_counts, rng, noise,
             q, v, levels, torques, angles, ws, odo, energy,
             consts, path, grid, tables, scratch, last, hints, res, feasible, commands, human, offset,
             DEFAULT_WINDOW, S, work, iwork, guess, pending, lw, liw, lbw,
@@ -179,7 +181,7 @@ def run_compiled(
             energies = np.array([out.metric_energy_free, out.metric_energy_post, out.human_work,
                                  out.brake_dissipation, out.rolling_dissipation, out.joint_dissipation])
             lk.integrate(p.dt, out.velocity, out.impulses, out.wheel_speeds, energies, q, v, torques, angles, ws,
-                         odo, energy, bfw, sens.encoder_counts)
+                         odo, energy, bfw, sens.encoder_counts, rng, float(noise[2]))
             guess[:] = NO_GUESS  # the next compiled step starts cold
             i, code = i + 1, lk.RUNNING
             continue
@@ -190,6 +192,7 @@ def run_compiled(
         if code == lk.RUNNING and progress is not None:
             progress(i / sim.n_steps)
     if code != lk.DONE:
+        rng.bit_generator.state = rng_start  # the Python loop starts over with the same noise
         return False
     n_rec, n_ctrl = int(S[lk.S_NREC]), int(S[lk.S_NCTRL])
     sim._adopt_records(rec, cfeas, n_rec, n_ctrl)  # the recorder trims them (in place, or a view)

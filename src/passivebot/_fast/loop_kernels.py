@@ -2,7 +2,7 @@
 
 :func:`closed_loop` runs plant steps ``i0 .. i1`` of a run exactly as ``simulate`` drives a
 :class:`~passivebot.sim.Simulation`: at every control step each robot's own observation
-(its wheel speeds, odometry and free-joint reading, ideal or quantised sensors) goes to its
+(its wheel speeds, odometry and free-joint reading: ideal, quantised or noisy sensors) goes to its
 own compiled control step (:func:`passivebot._fast.control_kernels.control_step`, one per
 robot, with its own state: nothing is shared between robots but the plant); then the
 pusher's force (:class:`passivebot.human.Pusher` along the heading, no noise), a record when
@@ -83,11 +83,12 @@ def loop_buffers(n: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The float, integer and boolean buffers :func:`closed_loop` works in, ``n`` robots, ``k`` wheels.
 
     Floats, in order: the human's force (1, 2), the flat brake levels, the step's impulses and
-    wheel speeds (``n k`` each), ``v+`` and ``v_f`` (``n + 3`` each), the six step energies.
+    wheel speeds (``n k`` each), ``v+`` and ``v_f`` (``n + 3`` each), the six step energies,
+    then the robots' readings at a control step: wheel speeds (n, k) and joint angles (n,).
     Integers: the previous step's partition (``n k``); booleans: the stuck wheels (``n k``).
     """
     m, N = n * k, n + 3
-    return np.zeros(8 + 3 * m + 2 * N), np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.bool_)
+    return np.zeros(8 + 4 * m + 2 * N + n), np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.bool_)
 
 
 @jit_bare
@@ -152,7 +153,7 @@ def closed_loop(
     attachments: Any, body_inertia: Any, wheel_jacobians: Any, object_mass: float, object_inertia: float,
     handles: Any, rolling: Any, joint_damping: Any, joint: Any, damped: bool,
     tau_max: Any, time_constant: float, fail_robot: Any, fail_wheel: Any, fail_zero: Any, fail_value: Any,
-    fail_start: Any, body_from_wheels: Any, encoder_counts: int, joint_counts: int,
+    fail_start: Any, body_from_wheels: Any, encoder_counts: int, joint_counts: int, rng: Any, noise: Any,
     q: Any, v: Any, levels: Any, torques: Any, angles: Any, ws: Any, odo: Any, energy: Any,
     C: Any, P: Any, grid: Any, tables: Any, scratch: Any, last: Any, hints: Any, res: Any, feasible: Any,
     commands: Any, Hc: Any, heading_offset: float, window: float, S: Any, work: Any, iwork: Any, guess: Any,
@@ -167,6 +168,11 @@ def closed_loop(
     ``n_steps``; the last record is written), :data:`PLANT_STEP` (below), :data:`FALLBACK` (a
     controller left a step to the reference code or a command left ``[0, tau_max]``: the caller
     reruns the whole run in Python; the arrays then hold a partial run).
+
+    ``rng`` is the plant's generator and ``noise`` the standard deviations of the wheel-speed,
+    joint-angle and odometry-increment noise (0: none, no draw); numba's ``Generator.normal``
+    is numpy's algorithm on the same bit generator, so the loop draws the Python loop's numbers
+    in its order and leaves the generator where the Python loop would.
 
     The plant state ``q, v, levels, torques, angles, ws, odo`` (``(n, k)`` and ``(n, 3)``
     arrays) and ``energy`` (human work, brake, rolling, joint dissipation, J) are advanced in
@@ -195,6 +201,8 @@ def closed_loop(
     out_v = lw[2 + 3 * m : 2 + 3 * m + N]
     out_vfree = lw[2 + 3 * m + N : 2 + 3 * m + 2 * N]
     out_en = lw[2 + 3 * m + 2 * N : 8 + 3 * m + 2 * N]
+    w_read = view2d(lw, 8 + 3 * m + 2 * N, n, k)
+    j_read = lw[8 + 4 * m + 2 * N : 8 + 4 * m + 2 * N + n]
     prev_guess = liw[:m]
     out_stick = lbw[:m]
     i = i0
@@ -208,9 +216,17 @@ def closed_loop(
             # Simulation.observations: the errors of this instant, then each robot's own step.
             s, d, lat = _path_errors(P, grid, q[0], q[1], S[S_HINT], window)
             S[S_HINT], S[S_NOW], S[S_DIST], S[S_LAT] = s, s, d, lat
+            # Plant.observe: every robot's wheel speeds, then every joint angle, each reading
+            # with its noise drawn in that order (the order of the plant's rng in the Python loop).
+            for r in range(n):
+                for w in range(k):
+                    w_read[r, w] = ws[r, w] + rng.normal(0.0, noise[0]) if noise[0] > 0.0 else ws[r, w]
             for r in range(n):
                 jr = _quantise(q[3 + r] - q[2], joint_counts)
-                code = _control_step(C[r], P, grid, tables[r], odo[r], ws[r], jr, t, last[r, 0], last[r, 1],
+                j_read[r] = jr + rng.normal(0.0, noise[1]) if noise[1] > 0.0 else jr
+            for r in range(n):
+                jr = j_read[r]
+                code = _control_step(C[r], P, grid, tables[r], odo[r], w_read[r], jr, t, last[r, 0], last[r, 1],
                                      last[r, 2] != 0.0, hints[r], scratch[r], res[r])
                 if code > 1:
                     return FALLBACK, i
@@ -281,7 +297,7 @@ def closed_loop(
             pending[0], pending[1] = fx, fy
             return PLANT_STEP, i  # the caller takes this plant step by the reference and resumes at i + 1
         integrate(dt, out_v, out_imp, out_ws, out_en, q, v, torques, angles, ws, odo, energy, body_from_wheels,
-                  encoder_counts)
+                  encoder_counts, rng, noise[2])
         i += 1
         c_phase = 0 if c_phase + 1 == control_every else c_phase + 1
         r_phase = 0 if r_phase + 1 == record_every else r_phase + 1
@@ -291,15 +307,16 @@ def closed_loop(
 @jit_bare
 def integrate(
     dt: float, vp: Any, impulses: Any, speeds: Any, energies: Any, q: Any, v: Any, torques: Any, angles: Any,
-    ws: Any, odo: Any, energy: Any, body_from_wheels: Any, encoder_counts: int,
+    ws: Any, odo: Any, energy: Any, body_from_wheels: Any, encoder_counts: int, rng: Any, odometry_noise: float,
 ) -> None:
     """The rest of :meth:`Plant.step <passivebot.plant.Plant.step>` after its velocity step, in place.
 
     ``q += dt v+``, ``v = v+``, torques ``lambda / dt``, wheel angles and speeds, odometry
     (:meth:`OdometryModel.update <passivebot.plant.sensors.OdometryModel.update>`:
     :func:`~passivebot._fast.plant_kernels.odometry_step`'s arithmetic from the encoder
-    increments) and the cumulative energies from the step's ``energies`` (the six of
-    :class:`~passivebot.plant.stepper.StepOutput`).
+    increments, plus their noise from ``rng`` when ``odometry_noise > 0``, drawn wheel by
+    wheel in the order of the Python loop's ``(n, k)`` array) and the cumulative energies from
+    the step's ``energies`` (the six of :class:`~passivebot.plant.stepper.StepOutput`).
     """
     n, k = ws.shape
     for r in range(n):
@@ -310,6 +327,8 @@ def integrate(
                 dphi = after - angles[r, w]
             else:
                 dphi = _quantise(after, encoder_counts) - _quantise(angles[r, w], encoder_counts)
+            if odometry_noise > 0.0:
+                dphi = dphi + rng.normal(0.0, odometry_noise)
             d0 += body_from_wheels[r, 0, w] * dphi
             d1 += body_from_wheels[r, 1, w] * dphi
             d2 += body_from_wheels[r, 2, w] * dphi
