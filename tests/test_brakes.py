@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 import qpsolvers
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import passivebot as pb
@@ -242,6 +242,9 @@ forces = st.lists(st.floats(-2000, 2000, allow_nan=False), min_size=2, max_size=
 
 @settings(max_examples=300, deadline=None)
 @given(w=speeds, fv=forces)
+# Found by this test: far outside, two boundary points 1e-5 N apart have bit-equal squared
+# distances, and comparing those picked the wrong one (alloc_kernels.closer).
+@example(w=[1.0, 1.0, 0.0], fv=[-1024.0, 1e-05])
 def test_projection_is_optimal_idempotent_and_keeps_zero_inside(w: list[float], fv: list[float]) -> None:
     w_arr = np.array(w)
     poly = feasible_force_polygon(PRP, w_arr)

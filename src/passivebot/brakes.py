@@ -308,7 +308,13 @@ def _nearest_in_polygon(poly: FloatArray, p: FloatArray, scale: float) -> tuple[
     ab = b - a
     t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1)
     q = a + t[:, None] * ab
-    i = int(np.argmin(np.sum((q - p) ** 2, axis=1)))
+    # The nearest candidate by the difference of squared distances, (q - f) . (q + f - 2 p),
+    # not by the distances themselves, which far from the polygon agree to every bit for
+    # points 1e-5 N apart (passivebot._fast.alloc_kernels.closer).
+    i = 0
+    for j in range(1, len(q)):
+        if float(np.dot(q[j] - q[i], q[j] + q[i] - 2.0 * p)) < 0.0:
+            i = j
     return q[i], bool(np.sum((q[i] - p) ** 2) <= (1e-12 * scale) ** 2)
 
 

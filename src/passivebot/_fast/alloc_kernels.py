@@ -62,6 +62,20 @@ def _batch_signature(t: Any) -> Any:
 
 
 @jit
+def closer(qx: float, qy: float, fx: float, fy: float, px: float, py: float) -> bool:
+    """Whether ``q`` is nearer ``p`` than ``f`` is: ``|q - p|² - |f - p|² = (q - f) . (q + f - 2 p) < 0``.
+
+    The difference of the two squared distances, written without subtracting them: for a
+    force far outside its polygon two boundary points 1e-5 N apart have squared distances of
+    1e6 N² that agree to every bit, so comparing those picked the first edge's point, off by
+    1e-5 N (a property test found it: speeds (1, 1, 0), virtual force (-1024, 1e-5) N). The
+    product form keeps the small factor ``q - f`` exact. Equal points are not nearer (the first
+    of equal candidates stays, as before).
+    """
+    return (qx - fx) * (qx + fx - 2.0 * px) + (qy - fy) * (qy + fy - 2.0 * py) < 0.0
+
+
+@jit
 def project_one(c: Any, w0: float, w1: float, w2: float, px: float, py: float) -> tuple[bool, float, float, float,
                                                                                       float, float]:
     """``(feasible, f_x, f_y, tau_0, tau_1, tau_2)`` of one finite problem, table ``c``.
@@ -94,7 +108,6 @@ def project_one(c: Any, w0: float, w1: float, w2: float, px: float, py: float) -
         dx, dy = fx - px, fy - py
         inside = dx * dx + dy * dy <= tol * tol
     else:  # nearest point of the boundary (of the segment when m == 2)
-        best = math.inf
         fx = fy = 0.0
         for i in range(m if m >= 3 else 1):
             j = i + 1 if i + 1 < m else 0
@@ -103,11 +116,10 @@ def project_one(c: Any, w0: float, w1: float, w2: float, px: float, py: float) -
             t = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
             t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t
             qx, qy = ax + t * ex, ay + t * ey
-            dx, dy = qx - px, qy - py
-            d = dx * dx + dy * dy
-            if d < best:
-                best, fx, fy = d, qx, qy
-        inside = best <= tol * tol
+            if i == 0 or closer(qx, qy, fx, fy, px, py):
+                fx, fy = qx, qy
+        dx, dy = fx - px, fy - py
+        inside = dx * dx + dy * dy <= tol * tol
     lo = base + 1 + 2 * MAX_VERTICES
     t0 = c[0] * fx + c[1] * fy
     t1 = c[2] * fx + c[3] * fy
@@ -212,15 +224,19 @@ def allocate_vectorised(c: FloatArray, w: FloatArray, fv: FloatArray) -> tuple[F
     t = ((px - ax) * ex + (py - ay) * ey) / np.where(near, ex * ex + ey * ey, 1.0)
     t = np.where(t < 0.0, 0.0, np.where(t > 1.0, 1.0, t))
     qx, qy = ax + t * ex, ay + t * ey
-    dx, dy = qx - px, qy - py
-    d = np.where(near, dx * dx + dy * dy, np.inf)
-    best = np.argmin(d, axis=1)[:, None]  # the first of equal distances, like the kernel's loop
+    # The kernel's choice, slot by slot: the first candidate, then any :func:`closer` one.
+    bx, by = qx[:, 0], qy[:, 0]
+    x0, y0 = px[:, 0], py[:, 0]
+    for j in range(1, MAX_VERTICES):
+        cx, cy = qx[:, j], qy[:, j]
+        take = near[:, j] & ((cx - bx) * (cx + bx - 2.0 * x0) + (cy - by) * (cy + by - 2.0 * y0) < 0.0)
+        bx, by = np.where(take, cx, bx), np.where(take, cy, by)
+    bdx, bdy = bx - x0, by - y0
     point = m == 1
-    pdx, pdy = ax[:, 0] - px[:, 0], ay[:, 0] - py[:, 0]
-    feasible = interior | np.where(point, pdx * pdx + pdy * pdy <= tol * tol,
-                                   np.take_along_axis(d, best, axis=1)[:, 0] <= tol * tol)
-    fx = np.where(interior, px[:, 0], np.where(point, ax[:, 0], np.take_along_axis(qx, best, axis=1)[:, 0]))
-    fy = np.where(interior, py[:, 0], np.where(point, ay[:, 0], np.take_along_axis(qy, best, axis=1)[:, 0]))
+    pdx, pdy = ax[:, 0] - x0, ay[:, 0] - y0
+    feasible = interior | np.where(point, pdx * pdx + pdy * pdy <= tol * tol, bdx * bdx + bdy * bdy <= tol * tol)
+    fx = np.where(interior, x0, np.where(point, ax[:, 0], bx))
+    fy = np.where(interior, y0, np.where(point, ay[:, 0], by))
     lo, hi = faces[:, 1 + 2 * MAX_VERTICES : 4 + 2 * MAX_VERTICES], faces[:, 4 + 2 * MAX_VERTICES :]
     tau = np.empty((n, 3))
     for i in range(3):
