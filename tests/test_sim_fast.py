@@ -55,6 +55,16 @@ def _used(monkeypatch: pytest.MonkeyPatch) -> list[bool]:
     return calls
 
 
+def _drive(sim: Simulation, controllers: list[Any]) -> None:
+    """Run ``sim`` to its end by the Python loop of ``simulate`` (each robot's own step)."""
+    for c in controllers:
+        c.reset()
+    while not sim.done:
+        if sim.control_due:
+            sim.apply([c.step(o) for c, o in zip(controllers, sim.observations(), strict=True)])
+        sim.advance()
+
+
 def _assert_same(ref: Any, new: Any, skip: tuple[str, ...] = ()) -> None:
     """Every column and metric (but those named in ``skip``) within ATOL of its scale / 1e-9, the flags equal."""
     for key in COLUMNS:
@@ -158,13 +168,7 @@ def test_final_state_is_the_python_loops(monkeypatch: pytest.MonkeyPatch) -> Non
         ref = Simulation(sc)
         from passivebot.control import make_controller
 
-        ctrls = [make_controller(ref.controller, ref.plan, j) for j in range(ref.n_robots)]
-        for c in ctrls:
-            c.reset()
-        while not ref.done:
-            if ref.control_due:
-                ref.apply([c.step(o) for c, o in zip(ctrls, ref.observations(), strict=True)])
-            ref.advance()
+        _drive(ref, [make_controller(ref.controller, ref.plan, j) for j in range(ref.n_robots)])
     new = Simulation(sc)
     ctrls = [make_controller(new.controller, new.plan, j) for j in range(new.n_robots)]
     for c in ctrls:
@@ -234,14 +238,8 @@ def test_the_compiled_loop_leaves_the_plants_generator_where_the_python_loop_doe
     sims = [Simulation(sc), Simulation(sc)]
     ctrls = [[make_controller(s.controller, s.plan, j) for j in range(s.n_robots)] for s in sims]
     assert sim_fast.run_compiled(sims[0], ctrls[0])
-    ref, controllers = sims[1], ctrls[1]
-    for c in controllers:
-        c.reset()
-    while not ref.done:
-        if ref.control_due:
-            ref.apply([c.step(o) for c, o in zip(controllers, ref.observations(), strict=True)])
-        ref.advance()
-    assert sims[0].plant.rng.bit_generator.state == ref.plant.rng.bit_generator.state
+    _drive(sims[1], ctrls[1])
+    assert sims[0].plant.rng.bit_generator.state == sims[1].plant.rng.bit_generator.state
 
 
 @needs_numba
