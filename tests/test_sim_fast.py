@@ -188,7 +188,6 @@ def test_final_state_is_the_python_loops(monkeypatch: pytest.MonkeyPatch) -> Non
     "overrides",
     [
         {"sensors": {"encoder_dropout": 0.05}},
-        {"human": {"model": "pusher", "speed": 0.3, "gain": 150.0, "max_force": 60.0, "noise": {"std": 1.0}}},
         {"human": {"model": "steering", "speed": 0.3, "gain": 150.0, "max_force": 60.0}},
         {"controller": {"name": "nondistributed"}},
     ],
@@ -207,49 +206,67 @@ def test_uncovered_cases_are_declined_and_left_untouched(overrides: dict[str, An
 
 NOISY = {"sensors": {"wheel_speed_noise_std": 0.01, "joint_angle_noise_std": 0.002,
                      "odometry_increment_noise_std": 0.0005}}
+# A shaky, changeable human: force noise (20 N, strong enough to hit the 60 N limit and to
+# pull back, both clipped) and a preferred speed redrawn about every 0.5 s.
+SHAKY = {"human": {"model": "pusher", "speed": 0.3, "gain": 150.0, "max_force": 60.0, "handle": [-0.6, 0.0],
+                   "noise": {"std": 20.0, "time_constant": 0.2},
+                   "speed_variation": {"fraction": 0.4, "mean_interval": 0.5}}}
 
 
 @needs_numba
-@pytest.mark.parametrize("name", ["paper", "paper-inline", "three-robots"])
-def test_noisy_sensors_draw_the_python_loops_numbers_bit_for_bit(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
+@pytest.mark.parametrize(("name", "random"), [("paper", NOISY), ("paper-inline", NOISY), ("three-robots", NOISY),
+                                             ("paper", SHAKY), ("paper", {**NOISY, **SHAKY})])
+def test_noise_is_drawn_as_the_python_loop_draws_it(monkeypatch: pytest.MonkeyPatch, name: str,
+                                                  random: dict[str, Any]) -> None:
     """The compiled loop draws each reading's noise from the plant's generator in the Python
     loop's order (every wheel, then every joint, at a control step; the odometry increments each
-    plant step), so with the dense kernel (below six robots) every recorded value is the same
-    but the kinetic energy (the loop's closed form, not the matrix product: 1e-16 relative)."""
-    sc = load_scenario(name).with_overrides({"duration": 4.0, **NOISY})
+    plant step), and the pusher's force noise and speed changes from its own two generators as
+    it does. A draw out of order would move a reading by the noise's size (1e-3 to 10); the two
+    loops agree to rounding, as without noise. (Bit for bit with sensor noise alone, measured
+    on this machine; not asserted, since the Python pusher's 2-element ``f @ e`` is BLAS's dot,
+    which fuses a multiply-add here, fma(f1, e1, f0 e0), and the kernel's sum does not.)"""
+    sc = load_scenario(name).with_overrides({"duration": 4.0, **random})
     ref = _reference(monkeypatch, sc)
     calls = _used(monkeypatch)
     new = simulate(sc)
     assert calls == [True]
-    for key in COLUMNS:
-        if key != "kinetic_energy":
-            np.testing.assert_array_equal(getattr(new, key), getattr(ref, key), err_msg=key)
     _assert_same(ref, new)
-    clean = simulate(sc.with_overrides({"sensors": {"wheel_speed_noise_std": 0.0, "joint_angle_noise_std": 0.0,
-                                                    "odometry_increment_noise_std": 0.0}}))
+    clean = simulate(load_scenario(name).with_overrides({"duration": 4.0}))
     assert not np.array_equal(clean.brake_commands, new.brake_commands)  # the noise did act
+    if "human" in random:  # both limits of the noisy push were met: the 60 N and the "never pull"
+        theta = new.object_pose[:, 2]
+        along = new.human_force[:, 0] * np.cos(theta) + new.human_force[:, 1] * np.sin(theta)
+        assert np.max(np.hypot(*new.human_force.T)) == pytest.approx(60.0, rel=1e-12)
+        assert np.min(np.abs(along)) < 1e-12
 
 
 @needs_numba
 def test_the_compiled_loop_leaves_the_plants_generator_where_the_python_loop_does() -> None:
     from passivebot.control import make_controller
 
-    sc = load_scenario("paper").with_overrides({"duration": 1.0, **NOISY})
+    sc = load_scenario("paper").with_overrides({"duration": 1.0, **NOISY, **SHAKY})
     sims = [Simulation(sc), Simulation(sc)]
     ctrls = [[make_controller(s.controller, s.plan, j) for j in range(s.n_robots)] for s in sims]
     assert sim_fast.run_compiled(sims[0], ctrls[0])
     _drive(sims[1], ctrls[1])
-    assert sims[0].plant.rng.bit_generator.state == sims[1].plant.rng.bit_generator.state
+    compiled, python = sims
+    assert compiled.plant.rng.bit_generator.state == python.plant.rng.bit_generator.state
+    for part in ("_ou", "_speed"):  # the pusher's processes: their generators and their state
+        a, b = getattr(compiled.human, part), getattr(python.human, part)
+        assert a._rng.bit_generator.state == b._rng.bit_generator.state, part
+    assert np.array_equal(compiled.human._ou._x, python.human._ou._x)
+    assert (compiled.human._ou._t, compiled.human._speed._factor, compiled.human._speed._next) == (
+        python.human._ou._t, python.human._speed._factor, python.human._speed._next)
 
 
 @needs_numba
 @pytest.mark.parametrize("noisy", [False, True])
 def test_a_step_left_to_the_reference_reruns_the_whole_run_in_python(monkeypatch: pytest.MonkeyPatch,
                                                                      noisy: bool) -> None:
-    """With noisy sensors the plant's generator is put back first, so the rerun draws the same noise."""
+    """With noisy sensors and a shaky human every generator is put back first, so the rerun draws the same noise."""
     from passivebot._fast import loop_kernels as lk
 
-    sc = load_scenario("paper").with_overrides({"duration": 1.0, **(NOISY if noisy else {})})
+    sc = load_scenario("paper").with_overrides({"duration": 1.0, **({**NOISY, **SHAKY} if noisy else {})})
     ref = _reference(monkeypatch, sc)
     real = lk.closed_loop
 

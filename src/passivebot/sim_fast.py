@@ -13,16 +13,16 @@ Python loop, which stays the reference, runs:
 * numba enabled, and every controller covered by :func:`passivebot.control.fast_step.build`
   (``distributed`` or ``capacity`` on a path of lines and arcs, a constant heading offset,
   no diagnosed fault);
-* a :class:`~passivebot.human.Pusher` pushing along the heading, with no force noise and
-  no speed variation;
+* a :class:`~passivebot.human.Pusher` pushing along the heading (its force noise and speed
+  variation included, drawn from its own two generators as the Python loop does);
 * sensors without encoder dropout (wheel-speed, joint-angle and odometry noise, encoder
   quantisation, the odometry radius error, brake lag and failed brakes are all covered: the
   noise is drawn from the plant's own generator in the Python loop's order, the same numbers).
 
 A step the compiled code leaves to the reference (a controller's fallback, a command outside
 ``[0, tau_max]``, a brake step the compiled solver does not finish) makes the whole run start
-again in Python, so a result never mixes the two (the plant's generator is put back where it
-was, so the Python run draws the same noise). The agreement with the Python loop is to
+again in Python, so a result never mixes the two (the plant's and the pusher's generators are
+put back where they were, so the Python run draws the same noise). The agreement with the Python loop is to
 rounding (``tests/test_sim_fast.py``).
 """
 
@@ -66,15 +66,40 @@ def _controllers_packed(controllers: list[RobotController]) -> tuple[Any, ...] |
     return consts, first.path, first.grid, tables, scratch
 
 
-def _human_packed(sim: Simulation) -> FloatArray | None:
-    """The pusher's constants (speed, gain, max force, heading offset, feedforward, handle); None if not covered."""
+def _human_packed(sim: Simulation) -> tuple[FloatArray, FloatArray, Any, Any] | None:
+    """The pusher's constants, random state and two generators (``loop_kernels._pusher``); None if not covered."""
+    from passivebot._fast import loop_kernels as lk
     from passivebot.human import Pusher
 
     h = sim.human
-    if type(h) is not Pusher or h.direction != "heading" or h.noise.std != 0.0 or h.speed_variation.fraction != 0.0:
+    if type(h) is not Pusher or h.direction != "heading":
         return None
+    ou, speed = h._ou, h._speed
+    if ou._rng is None or speed._rng is None:
+        return None  # not reset: the Python loop raises what it raises
     hx, hy = (float(x) for x in h.handle)
-    return np.array([h.speed, h.gain, h.max_force, h.heading_offset, h.feedforward, hx, hy])
+    Hc = np.zeros(lk.H_SIZE)
+    Hc[: lk.H_HANDLE] = h.speed, h.gain, h.max_force, h.heading_offset, h.feedforward
+    Hc[lk.H_HANDLE : lk.H_HANDLE + 2] = hx, hy
+    Hc[lk.H_NOISE], Hc[lk.H_TAU] = ou.params.std, ou.params.time_constant
+    Hc[lk.H_FRACTION], Hc[lk.H_INTERVAL] = speed.params.fraction, speed.params.mean_interval
+    hs = np.zeros(lk.HS_SIZE)
+    hs[lk.HS_X : lk.HS_X + 2] = ou._x
+    hs[lk.HS_T] = math.nan if ou._t is None else ou._t
+    hs[lk.HS_FACTOR] = speed._factor
+    hs[lk.HS_NEXT] = math.nan if speed._next is None else speed._next
+    return Hc, hs, ou._rng, speed._rng
+
+
+def _human_unpacked(sim: Simulation, hs: FloatArray) -> None:
+    """Leave the pusher's random processes where the compiled loop left them."""
+    from passivebot._fast import loop_kernels as lk
+
+    ou, speed = sim.human._ou, sim.human._speed  # type: ignore[attr-defined]
+    ou._x = np.array(hs[lk.HS_X : lk.HS_X + 2])
+    ou._t = None if math.isnan(hs[lk.HS_T]) else float(hs[lk.HS_T])
+    speed._factor = float(hs[lk.HS_FACTOR])
+    speed._next = None if math.isnan(hs[lk.HS_NEXT]) else float(hs[lk.HS_NEXT])
 
 
 def run_compiled(
@@ -108,6 +133,7 @@ def run_compiled(
     packed = _controllers_packed(controllers) if human is not None and offset is not None else None
     if packed is None or human is None or offset is None:
         return False
+    Hc, hs, noise_rng, speed_rng = human
     from passivebot._fast import loop_kernels as lk
     from passivebot._fast.brake_kernels import NO_GUESS
     from passivebot.path import DEFAULT_WINDOW
@@ -139,7 +165,8 @@ def run_compiled(
     noise = np.array([sens.wheel_speed_noise, sens.joint_angle_noise, sens.odometry_increment_noise])
     if rng is None:
         rng = np.random.default_rng(0)  # never drawn from: every noise is 0
-    rng_start = rng.bit_generator.state
+    # Where each generator stands, to put back if the run starts over in Python.
+    starts = [(g, g.bit_generator.state) for g in (rng, noise_rng, speed_rng)]
     rows = sim.n_steps // sim.record_every + 2
     store = sim.store
     shapes: dict[str, tuple[int, ...]] = {
@@ -166,7 +193,8 @@ def run_compiled(
             tau_max, p.brake_time_constant, fail_robot, fail_wheel, fail_zero, fail_value, fail_start, bfw,
             sens.encoder_counts, sens.joint_encoder_counts, rng, noise,
             q, v, levels, torques, angles, ws, odo, energy,
-            consts, path, grid, tables, scratch, last, hints, res, feasible, commands, human, offset,
+            consts, path, grid, tables, scratch, last, hints, res, feasible, commands, Hc, hs, noise_rng, speed_rng,
+            offset,
             DEFAULT_WINDOW, S, work, iwork, guess, pending, lw, liw, lbw,
             rec["t"], rec["object_pose"], rec["robot_pose"], rec["wheel_speeds"], rec["brake_commands"],
             rec["brake_torques"], rec["human_force"], rec["kinetic_energy"], rec["human_work"], rec["dissipation"],
@@ -192,8 +220,10 @@ def run_compiled(
         if code == lk.RUNNING and progress is not None:
             progress(i / sim.n_steps)
     if code != lk.DONE:
-        rng.bit_generator.state = rng_start  # the Python loop starts over with the same noise
+        for g, at in starts:  # the Python loop starts over with the same noise
+            g.bit_generator.state = at
         return False
+    _human_unpacked(sim, hs)
     n_rec, n_ctrl = int(S[lk.S_NREC]), int(S[lk.S_NCTRL])
     sim._adopt_records(rec, cfeas, n_rec, n_ctrl)  # the recorder trims them (in place, or a view)
     completed = S[lk.S_COMPLETED] != 0.0

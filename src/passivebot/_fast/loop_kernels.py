@@ -130,21 +130,82 @@ def _path_errors(P: Any, grid: Any, px: float, py: float, hint: float, window: f
     return s, math.hypot(dx, dy), tx * dy - ty * dx
 
 
-@jit_bare
-def _pusher(Hc: Any, theta: float, vx: float, vy: float, omega: float) -> tuple[float, float]:
-    """:meth:`passivebot.human.Pusher.force` along the heading, without noise or speed changes.
+#: Layout of the pusher's constants ``Hc`` and of its random state ``hs`` (:func:`_pusher`).
+H_SPEED, H_GAIN, H_MAX, H_OFFSET, H_FEEDFORWARD, H_HANDLE = 0, 1, 2, 3, 4, 5
+H_NOISE, H_TAU, H_FRACTION, H_INTERVAL = 7, 8, 9, 10
+H_SIZE = 11
+HS_X, HS_T, HS_FACTOR, HS_NEXT = 0, 2, 3, 4
+HS_SIZE = 5
 
-    ``Hc`` = (speed, gain, max_force, heading_offset, feedforward, handle x, handle y).
+
+@jit_bare
+def _speed_factor(Hc: Any, hs: Any, rng: Any, t: float) -> float:
+    """:meth:`passivebot.human.PiecewiseSpeed.factor`: the state in ``hs`` (NaN: no change time yet)."""
+    f = Hc[H_FRACTION]
+    if f == 0.0:
+        return 1.0
+    if math.isnan(hs[HS_NEXT]):
+        hs[HS_FACTOR] = 1.0 + f * rng.uniform(-1.0, 1.0)
+        hs[HS_NEXT] = t + rng.exponential(Hc[H_INTERVAL])
+    while t >= hs[HS_NEXT]:
+        hs[HS_FACTOR] = 1.0 + f * rng.uniform(-1.0, 1.0)
+        hs[HS_NEXT] += rng.exponential(Hc[H_INTERVAL])
+    return hs[HS_FACTOR]
+
+
+@jit_bare
+def _force_noise(Hc: Any, hs: Any, rng: Any, t: float) -> tuple[float, float]:
+    """:meth:`passivebot.human.OUForceNoise.sample` (std > 0): the state in ``hs`` (time NaN: none yet)."""
+    sigma = Hc[H_NOISE]
+    if math.isnan(hs[HS_T]):
+        z0 = rng.standard_normal()
+        z1 = rng.standard_normal()
+        hs[HS_X], hs[HS_X + 1] = sigma * z0, sigma * z1
+    elif t > hs[HS_T]:
+        a = math.exp(-(t - hs[HS_T]) / Hc[H_TAU])
+        g = sigma * math.sqrt(max(0.0, 1.0 - a * a))
+        x0, x1 = a * hs[HS_X], a * hs[HS_X + 1]
+        z0 = rng.standard_normal()
+        z1 = rng.standard_normal()
+        hs[HS_X], hs[HS_X + 1] = x0 + g * z0, x1 + g * z1
+    hs[HS_T] = t
+    return hs[HS_X], hs[HS_X + 1]
+
+
+@jit_bare
+def _pusher(Hc: Any, hs: Any, noise_rng: Any, speed_rng: Any, t: float, theta: float, vx: float, vy: float,
+            omega: float) -> tuple[float, float]:
+    """:meth:`passivebot.human.Pusher.force` along the heading, the same operations in the same order.
+
+    ``Hc`` (:data:`H_SIZE`): speed, gain, max force, heading offset, feedforward, handle
+    (x, y), force-noise std and time constant, speed-variation fraction and mean interval.
+    ``hs`` (:data:`HS_SIZE`): the force noise's last value (2) and time, the speed factor
+    and its next change time, advanced in place; ``noise_rng`` and ``speed_rng`` are the
+    pusher's own two child generators, drawn from only where those are on.
     """
-    a = theta + Hc[3]
+    a = theta + Hc[H_OFFSET]
     ex, ey = math.cos(a), math.sin(a)
-    push_limit = math.sqrt(max(0.0, Hc[2] ** 2 - 0.0**2))
+    push_limit = math.sqrt(max(0.0, Hc[H_MAX] ** 2 - 0.0**2))
     c, s = math.cos(theta), math.sin(theta)
-    rx, ry = c * Hc[5] - s * Hc[6], s * Hc[5] + c * Hc[6]
+    hx, hy = Hc[H_HANDLE], Hc[H_HANDLE + 1]
+    rx, ry = c * hx - s * hy, s * hx + c * hy
     v_along = (vx - omega * ry) * ex + (vy + omega * rx) * ey
-    push = Hc[1] * (Hc[0] * 1.0 - v_along) + Hc[4]
+    push = Hc[H_GAIN] * (Hc[H_SPEED] * _speed_factor(Hc, hs, speed_rng, t) - v_along) + Hc[H_FEEDFORWARD]
     m = min(max(push, 0.0), push_limit)
-    return m * ex + 0.0, m * ey + 0.0
+    fx, fy = m * ex, m * ey
+    if Hc[H_NOISE] == 0.0:
+        return fx + 0.0, fy + 0.0
+    nx, ny = _force_noise(Hc, hs, noise_rng, t)
+    fx, fy = fx + nx, fy + ny
+    back = fx * ex + fy * ey
+    if back < 0.0:  # never pull
+        fx, fy = fx - back * ex, fy - back * ey
+    fx, fy = fx + 0.0, fy + 0.0
+    mag = np.hypot(fx, fy)
+    if mag > Hc[H_MAX]:
+        k = Hc[H_MAX] / mag
+        return fx * k, fy * k
+    return fx, fy
 
 
 @jit_bare
@@ -156,7 +217,8 @@ def closed_loop(
     fail_start: Any, body_from_wheels: Any, encoder_counts: int, joint_counts: int, rng: Any, noise: Any,
     q: Any, v: Any, levels: Any, torques: Any, angles: Any, ws: Any, odo: Any, energy: Any,
     C: Any, P: Any, grid: Any, tables: Any, scratch: Any, last: Any, hints: Any, res: Any, feasible: Any,
-    commands: Any, Hc: Any, heading_offset: float, window: float, S: Any, work: Any, iwork: Any, guess: Any,
+    commands: Any, Hc: Any, hs: Any, noise_rng: Any, speed_rng: Any, heading_offset: float, window: float, S: Any,
+    work: Any, iwork: Any, guess: Any,
     pending: Any, lw: Any, liw: Any, lbw: Any,
     r_t: Any, r_obj: Any, r_robot: Any, r_ws: Any, r_cmd: Any, r_tau: Any, r_force: Any, r_ke: Any,
     r_work: Any, r_diss: Any, r_des: Any, r_prog: Any, r_pos: Any, r_lat: Any, r_virt: Any, r_brake: Any,
@@ -169,6 +231,7 @@ def closed_loop(
     controller left a step to the reference code or a command left ``[0, tau_max]``: the caller
     reruns the whole run in Python; the arrays then hold a partial run).
 
+    ``Hc``, ``hs``, ``noise_rng`` and ``speed_rng`` are the pusher's (:func:`_pusher`).
     ``rng`` is the plant's generator and ``noise`` the standard deviations of the wheel-speed,
     joint-angle and odometry-increment noise (0: none, no draw); numba's ``Generator.normal``
     is numpy's algorithm on the same bit generator, so the loop draws the Python loop's numbers
@@ -245,7 +308,7 @@ def closed_loop(
             if S[S_NOW] >= finish_s:
                 S[S_COMPLETED], S[S_FINISH] = 1.0, t
         completed = S[S_COMPLETED] != 0.0
-        fx, fy = _pusher(Hc, q[2], v[0], v[1], v[2])
+        fx, fy = _pusher(Hc, hs, noise_rng, speed_rng, t, q[2], v[0], v[1], v[2])
         if r_phase == 0 or completed or i == n_steps:
             if not control:
                 s, d, lat = _path_errors(P, grid, q[0], q[1], S[S_HINT], window)
