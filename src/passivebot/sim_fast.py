@@ -163,10 +163,13 @@ def run_compiled(
     pending = np.zeros(2)
     lw, liw, lbw = lk.loop_buffers(n, k)
     noise = np.array([sens.wheel_speed_noise, sens.joint_angle_noise, sens.odometry_increment_noise])
-    if rng is None:
-        rng = np.random.default_rng(0)  # never drawn from: every noise is 0
+    # A process that is off gets None, and numba compiles the loop without its draws: the
+    # noiseless run keeps the machine code it had (a generator passed in cost it 5 %).
+    rng = rng if noisy else None
+    noise_rng = noise_rng if Hc[lk.H_NOISE] > 0.0 else None
+    speed_rng = speed_rng if Hc[lk.H_FRACTION] > 0.0 else None
     # Where each generator stands, to put back if the run starts over in Python.
-    starts = [(g, g.bit_generator.state) for g in (rng, noise_rng, speed_rng)]
+    starts = [(g, g.bit_generator.state) for g in (rng, noise_rng, speed_rng) if g is not None]
     rows = sim.n_steps // sim.record_every + 2
     store = sim.store
     shapes: dict[str, tuple[int, ...]] = {
@@ -209,7 +212,7 @@ def run_compiled(
             energies = np.array([out.metric_energy_free, out.metric_energy_post, out.human_work,
                                  out.brake_dissipation, out.rolling_dissipation, out.joint_dissipation])
             lk.integrate(p.dt, out.velocity, out.impulses, out.wheel_speeds, energies, q, v, torques, angles, ws,
-                         odo, energy, bfw, sens.encoder_counts, rng, float(noise[2]))
+                         odo, energy, bfw, sens.encoder_counts, rng, float(noise[2]))  # the same None or generator
             guess[:] = NO_GUESS  # the next compiled step starts cold
             i, code = i + 1, lk.RUNNING
             continue

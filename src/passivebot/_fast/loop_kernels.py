@@ -173,6 +173,21 @@ def _force_noise(Hc: Any, hs: Any, rng: Any, t: float) -> tuple[float, float]:
 
 
 @jit_bare
+def _sensor_noise(rng: Any, noise: Any, w_read: Any, j_read: Any) -> None:
+    """:meth:`Plant.observe <passivebot.plant.Plant.observe>`'s noise on the readings, in its order:
+    every wheel speed (robot by robot), then every joint angle (standard deviations ``noise[0]``,
+    ``noise[1]``; 0: no draw)."""
+    n, k = w_read.shape
+    if noise[0] > 0.0:
+        for r in range(n):
+            for w in range(k):
+                w_read[r, w] = w_read[r, w] + rng.normal(0.0, noise[0])
+    if noise[1] > 0.0:
+        for r in range(n):
+            j_read[r] = j_read[r] + rng.normal(0.0, noise[1])
+
+
+@jit_bare
 def _pusher(Hc: Any, hs: Any, noise_rng: Any, speed_rng: Any, t: float, theta: float, vx: float, vy: float,
             omega: float) -> tuple[float, float]:
     """:meth:`passivebot.human.Pusher.force` along the heading, the same operations in the same order.
@@ -181,7 +196,8 @@ def _pusher(Hc: Any, hs: Any, noise_rng: Any, speed_rng: Any, t: float, theta: f
     (x, y), force-noise std and time constant, speed-variation fraction and mean interval.
     ``hs`` (:data:`HS_SIZE`): the force noise's last value (2) and time, the speed factor
     and its next change time, advanced in place; ``noise_rng`` and ``speed_rng`` are the
-    pusher's own two child generators, drawn from only where those are on.
+    pusher's own two child generators, or None where that process is off (numba then compiles
+    a version without it: the noiseless loop keeps the code it had).
     """
     a = theta + Hc[H_OFFSET]
     ex, ey = math.cos(a), math.sin(a)
@@ -190,10 +206,13 @@ def _pusher(Hc: Any, hs: Any, noise_rng: Any, speed_rng: Any, t: float, theta: f
     hx, hy = Hc[H_HANDLE], Hc[H_HANDLE + 1]
     rx, ry = c * hx - s * hy, s * hx + c * hy
     v_along = (vx - omega * ry) * ex + (vy + omega * rx) * ey
-    push = Hc[H_GAIN] * (Hc[H_SPEED] * _speed_factor(Hc, hs, speed_rng, t) - v_along) + Hc[H_FEEDFORWARD]
+    factor = 1.0
+    if speed_rng is not None:  # None: a constant speed (numba prunes the branch at compile time)
+        factor = _speed_factor(Hc, hs, speed_rng, t)
+    push = Hc[H_GAIN] * (Hc[H_SPEED] * factor - v_along) + Hc[H_FEEDFORWARD]
     m = min(max(push, 0.0), push_limit)
     fx, fy = m * ex, m * ey
-    if Hc[H_NOISE] == 0.0:
+    if noise_rng is None or Hc[H_NOISE] == 0.0:
         return fx + 0.0, fy + 0.0
     nx, ny = _force_noise(Hc, hs, noise_rng, t)
     fx, fy = fx + nx, fy + ny
@@ -232,8 +251,9 @@ def closed_loop(
     reruns the whole run in Python; the arrays then hold a partial run).
 
     ``Hc``, ``hs``, ``noise_rng`` and ``speed_rng`` are the pusher's (:func:`_pusher`).
-    ``rng`` is the plant's generator and ``noise`` the standard deviations of the wheel-speed,
-    joint-angle and odometry-increment noise (0: none, no draw); numba's ``Generator.normal``
+    ``rng`` is the plant's generator (None with ideal sensors: numba then compiles the loop
+    without any draw) and ``noise`` the standard deviations of the wheel-speed, joint-angle and
+    odometry-increment noise (0: none, no draw); numba's ``Generator.normal``
     is numpy's algorithm on the same bit generator, so the loop draws the Python loop's numbers
     in its order and leaves the generator where the Python loop would.
 
@@ -283,10 +303,10 @@ def closed_loop(
             # with its noise drawn in that order (the order of the plant's rng in the Python loop).
             for r in range(n):
                 for w in range(k):
-                    w_read[r, w] = ws[r, w] + rng.normal(0.0, noise[0]) if noise[0] > 0.0 else ws[r, w]
-            for r in range(n):
-                jr = _quantise(q[3 + r] - q[2], joint_counts)
-                j_read[r] = jr + rng.normal(0.0, noise[1]) if noise[1] > 0.0 else jr
+                    w_read[r, w] = ws[r, w]
+                j_read[r] = _quantise(q[3 + r] - q[2], joint_counts)
+            if rng is not None:  # numba prunes this at compile time for a None (noiseless) rng
+                _sensor_noise(rng, noise, w_read, j_read)
             for r in range(n):
                 jr = j_read[r]
                 code = _control_step(C[r], P, grid, tables[r], odo[r], w_read[r], jr, t, last[r, 0], last[r, 1],
@@ -390,8 +410,9 @@ def integrate(
                 dphi = after - angles[r, w]
             else:
                 dphi = _quantise(after, encoder_counts) - _quantise(angles[r, w], encoder_counts)
-            if odometry_noise > 0.0:
-                dphi = dphi + rng.normal(0.0, odometry_noise)
+            if rng is not None:  # pruned at compile time for None
+                if odometry_noise > 0.0:
+                    dphi = dphi + rng.normal(0.0, odometry_noise)
             d0 += body_from_wheels[r, 0, w] * dphi
             d1 += body_from_wheels[r, 1, w] * dphi
             d2 += body_from_wheels[r, 2, w] * dphi
