@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from passivebot.human import (
     ForceNoise,
     OUForceNoise,
+    PiecewiseSpeed,
     Pusher,
     RecordedForce,
     SpeedVariation,
@@ -324,3 +325,27 @@ def test_time_must_not_decrease_and_reset_is_required_for_randomness() -> None:
 def test_bad_arguments_raise_exact_messages(make, message: str) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(ValueError, match="^" + re.escape(message) + "$"):
         make()
+
+
+def test_a_process_set_to_anothers_state_continues_it_exactly() -> None:
+    """state() / set_state() carry everything the next samples depend on but the generator:
+    a fresh process given the state and a generator at the same point draws the same future."""
+    ou, speed = OUForceNoise(ForceNoise(std=3.0, time_constant=0.2)), PiecewiseSpeed(SpeedVariation(0.4, 0.5))
+    ou.reset(np.random.default_rng(1))
+    speed.reset(np.random.default_rng(2))
+    for t in np.linspace(0.0, 2.0, 37):
+        ou.sample(float(t))
+        speed.factor(float(t))
+    ou2, speed2 = OUForceNoise(ou.params), PiecewiseSpeed(speed.params)
+    for new, old in ((ou2, ou), (speed2, speed)):
+        g = np.random.default_rng()
+        g.bit_generator.state = old.rng.bit_generator.state  # type: ignore[union-attr]
+        new.reset(g)
+    ou2.set_state(*ou.state())
+    speed2.set_state(*speed.state())
+    for t in np.linspace(2.05, 6.0, 60):
+        assert np.array_equal(ou2.sample(float(t)), ou.sample(float(t)))
+        assert speed2.factor(float(t)) == speed.factor(float(t))
+    x, _ = ou.state()
+    x[0] += 1.0  # a copy: the process is not changed through it
+    assert not np.array_equal(x, ou.state()[0])

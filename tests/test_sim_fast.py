@@ -251,12 +251,12 @@ def test_the_compiled_loop_leaves_the_plants_generator_where_the_python_loop_doe
     _drive(sims[1], ctrls[1])
     compiled, python = sims
     assert compiled.plant.rng.bit_generator.state == python.plant.rng.bit_generator.state
-    for part in ("_ou", "_speed"):  # the pusher's processes: their generators and their state
+    for part in ("force_noise", "speed_process"):  # the pusher's processes: generators and state
         a, b = getattr(compiled.human, part), getattr(python.human, part)
-        assert a._rng.bit_generator.state == b._rng.bit_generator.state, part
-    assert np.array_equal(compiled.human._ou._x, python.human._ou._x)
-    assert (compiled.human._ou._t, compiled.human._speed._factor, compiled.human._speed._next) == (
-        python.human._ou._t, python.human._speed._factor, python.human._speed._next)
+        assert a.rng.bit_generator.state == b.rng.bit_generator.state, part
+    (xa, ta), (xb, tb) = compiled.human.force_noise.state(), python.human.force_noise.state()
+    assert np.array_equal(xa, xb) and ta == tb
+    assert compiled.human.speed_process.state() == python.human.speed_process.state()
 
 
 @needs_numba

@@ -141,6 +141,21 @@ class OUForceNoise:
         self._t = t
         return self._x.copy()
 
+    @property
+    def rng(self) -> np.random.Generator | None:
+        """The generator the samples are drawn from (None before :meth:`reset`)."""
+        return self._rng
+
+    def state(self) -> tuple[FloatArray, float | None]:
+        """The last sample (2,) and its time (None: no sample yet), for a caller that advances
+        the process itself (the compiled loop, :mod:`passivebot.sim_fast`)."""
+        return self._x.copy(), self._t
+
+    def set_state(self, x: ArrayLike, t: float | None) -> None:
+        """Continue from sample ``x`` (2,) at time ``t`` (None: none yet); the generator is kept."""
+        self._x = np.array(x, dtype=float).reshape(2)
+        self._t = None if t is None else float(t)
+
 
 class PiecewiseSpeed:
     """A piecewise-constant random factor on the preferred speed (see :class:`SpeedVariation`).
@@ -164,6 +179,20 @@ class PiecewiseSpeed:
         self._rng = rng
         self._factor = 1.0
         self._next = None
+
+    @property
+    def rng(self) -> np.random.Generator | None:
+        """The generator the speeds and change times are drawn from (None before :meth:`reset`)."""
+        return self._rng
+
+    def state(self) -> tuple[float, float | None]:
+        """The current factor and the next change time (None: not started), as :meth:`OUForceNoise.state`."""
+        return self._factor, self._next
+
+    def set_state(self, factor: float, next_change: float | None) -> None:
+        """Continue from ``factor`` with the next change at ``next_change``; the generator is kept."""
+        self._factor = float(factor)
+        self._next = None if next_change is None else float(next_change)
 
     def factor(self, t: float) -> float:
         """Ratio of the preferred to the nominal speed at time ``t`` (s), not before the previous request."""
@@ -348,6 +377,16 @@ class Pusher(HumanModel):
         self._ou.reset(noise_rng)
         self._speed.reset(speed_rng)
         self._s_hint = None
+
+    @property
+    def force_noise(self) -> OUForceNoise:
+        """The force-noise process (its own child generator after :meth:`reset`)."""
+        return self._ou
+
+    @property
+    def speed_process(self) -> PiecewiseSpeed:
+        """The preferred-speed process (its own child generator after :meth:`reset`)."""
+        return self._speed
 
     def preferred_speed(self, t: float) -> float:
         """Preferred speed ``v*`` in m/s at time ``t`` (s) (advances the random speed process)."""

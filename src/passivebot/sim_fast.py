@@ -74,8 +74,8 @@ def _human_packed(sim: Simulation) -> tuple[FloatArray, FloatArray, Any, Any] | 
     h = sim.human
     if type(h) is not Pusher or h.direction != "heading":
         return None
-    ou, speed = h._ou, h._speed
-    if ou._rng is None or speed._rng is None:
+    ou, speed = h.force_noise, h.speed_process
+    if ou.rng is None or speed.rng is None:
         return None  # not reset: the Python loop raises what it raises
     hx, hy = (float(x) for x in h.handle)
     Hc = np.zeros(lk.H_SIZE)
@@ -83,23 +83,25 @@ def _human_packed(sim: Simulation) -> tuple[FloatArray, FloatArray, Any, Any] | 
     Hc[lk.H_HANDLE : lk.H_HANDLE + 2] = hx, hy
     Hc[lk.H_NOISE], Hc[lk.H_TAU] = ou.params.std, ou.params.time_constant
     Hc[lk.H_FRACTION], Hc[lk.H_INTERVAL] = speed.params.fraction, speed.params.mean_interval
+    (x, t), (factor, next_change) = ou.state(), speed.state()
     hs = np.zeros(lk.HS_SIZE)
-    hs[lk.HS_X : lk.HS_X + 2] = ou._x
-    hs[lk.HS_T] = math.nan if ou._t is None else ou._t
-    hs[lk.HS_FACTOR] = speed._factor
-    hs[lk.HS_NEXT] = math.nan if speed._next is None else speed._next
-    return Hc, hs, ou._rng, speed._rng
+    hs[lk.HS_X : lk.HS_X + 2] = x
+    hs[lk.HS_T] = math.nan if t is None else t
+    hs[lk.HS_FACTOR] = factor
+    hs[lk.HS_NEXT] = math.nan if next_change is None else next_change
+    return Hc, hs, ou.rng, speed.rng
 
 
 def _human_unpacked(sim: Simulation, hs: FloatArray) -> None:
     """Leave the pusher's random processes where the compiled loop left them."""
     from passivebot._fast import loop_kernels as lk
+    from passivebot.human import Pusher
 
-    ou, speed = sim.human._ou, sim.human._speed  # type: ignore[attr-defined]
-    ou._x = np.array(hs[lk.HS_X : lk.HS_X + 2])
-    ou._t = None if math.isnan(hs[lk.HS_T]) else float(hs[lk.HS_T])
-    speed._factor = float(hs[lk.HS_FACTOR])
-    speed._next = None if math.isnan(hs[lk.HS_NEXT]) else float(hs[lk.HS_NEXT])
+    h = sim.human
+    assert isinstance(h, Pusher)  # _human_packed covered it
+    t, next_change = hs[lk.HS_T], hs[lk.HS_NEXT]
+    h.force_noise.set_state(hs[lk.HS_X : lk.HS_X + 2], None if math.isnan(t) else float(t))
+    h.speed_process.set_state(float(hs[lk.HS_FACTOR]), None if math.isnan(next_change) else float(next_change))
 
 
 def run_compiled(
