@@ -15,7 +15,7 @@
   them, not fitted.
 * ``realtime_factor_paper``: simulated seconds per wall second of ``simulate(paper)``,
   recording at 100 Hz (its built-in rate), end to end (set-up and metrics included), the best
-  of three calls after an untimed one.
+  of ten calls after an untimed one.
 * ``peak_rss_mb_1h``: peak resident memory of a real one-hour run recorded at 100 Hz (360 000
   samples; the paper scenario on a 400 m x 300 m loop, which the human does not finish in an
   hour), in a fresh process, recording into files mapped from a directory

@@ -18,9 +18,28 @@ Supporting figures: ``sweep_startup_s`` (the 1-worker wall time not spent in cas
 start-up and the per-case writes) and ``sweep_case_slowdown`` (mean wall time of a case on 2
 workers over 1 worker: 1 on an idle machine; above 1 the two workers competed for cores with
 each other or with other processes, which no sweep code can win back).
+
+The machine's own ceiling, measured in the same run (:func:`machine_efficiency`): the same
+CPU-bound work in one process, then in two processes side by side, with no pool and no sweep
+code; the efficiency is the one-process time over the slower of the two (1: the second core
+costs the first nothing). ``sweep_machine_efficiency_simulate`` runs plain ``simulate`` calls
+(a sweep's cases without the sweep), ``sweep_machine_efficiency_python`` a pure-Python loop
+(no passivebot, no numpy: the interpreter alone). On these 2-vCPU VMs both are well under 1
+at most moments: a register-only multiply-add chain on the other vCPU, which itself runs at
+full speed, slowed ``simulate`` by 1.8x and the Python loop by 1.24x (2026-12-14), as if the
+two vCPUs were hyperthreads of one host core. The ceiling moves from minute to minute (0.58
+and 0.63 for ``simulate`` within the same hour), so it is no divisor for a sweep measured a
+minute earlier; ``sweep_efficiency_at_one_worker_speed`` is the sweep's own efficiency with
+each case's time on 2 workers replaced by its time on 1 (the 2-worker wall time less half the
+difference of the case-time sums): what the pool, the start-up and the writes alone cost.
 """
 
 from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
 
 from common import child_json
 
@@ -50,14 +69,77 @@ def sweep_run(workers: int, speeds: str, durations: str) -> dict[str, float]:
     return {"wall": float(d["wall"]), "case_sum": float(sum(cases)), "case_mean": float(sum(cases) / len(cases))}
 
 
+_MACHINE_CHILD = """
+import json, sys, time
+kind, reps = sys.argv[1], int(sys.argv[2])
+if kind == "simulate":
+    from passivebot.scenario import load_scenario
+    from passivebot.sim import simulate
+    sc = load_scenario("paper")
+    simulate(sc)
+    work = lambda: simulate(sc)
+else:
+    def work():
+        s = 0
+        for i in range(300000):
+            s += i * i % 7
+        return s
+    work()
+print("ready", flush=True)
+sys.stdin.readline()
+t0 = time.perf_counter()
+for _ in range(reps):
+    work()
+print(json.dumps({"s": time.perf_counter() - t0}), flush=True)
+"""
+
+
+def side_by_side(kind: str, reps: int, copies: int) -> list[float]:
+    """Seconds each of ``copies`` fresh processes takes for ``reps`` calls of the work ``kind``,
+    all started together once every one has imported and warmed up."""
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    procs = [subprocess.Popen([sys.executable, "-c", _MACHINE_CHILD, kind, str(reps)], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True, env=env) for _ in range(copies)]
+    try:
+        for p in procs:
+            assert p.stdout is not None
+            if p.stdout.readline().strip() != "ready":
+                raise RuntimeError(f"sweep bench: the {kind} child did not start")
+        for p in procs:
+            assert p.stdin is not None
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        out = [p.communicate()[0] for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    return [float(json.loads(o.strip().splitlines()[-1])["s"]) for o in out]
+
+
+def machine_efficiency(kind: str, reps: int) -> float:
+    """The parallel efficiency this machine gives ``reps`` calls of ``kind`` (module docstring):
+    one process alone over the slower of two side by side (the same calls each)."""
+    (alone,) = side_by_side(kind, reps, 1)
+    return alone / max(side_by_side(kind, reps, 2))
+
+
 def run(tiny: bool = False) -> dict[str, float]:
     speeds, durations = ("0.3,0.4", "0.1") if tiny else ("0.2,0.25,0.3,0.35,0.4,0.5", "150,250,350,450")
     r1 = sweep_run(1, speeds, durations)
     r2 = sweep_run(2, speeds, durations)
+    # About 3 s of work a process (a paper run is ~40 ms, a Python loop ~22 ms), so that a
+    # disturbance of a second or two is averaged in, as it is in the sweep's own cases.
+    ceiling = machine_efficiency("simulate", 4 if tiny else 80)
+    eff = r1["wall"] / (2.0 * r2["wall"])
+    wall2_unslowed = r2["wall"] - 0.5 * (r2["case_sum"] - r1["case_sum"])
     return {
         "sweep_1_worker_s": r1["wall"],
         "sweep_2_workers_s": r2["wall"],
-        "sweep_parallel_efficiency": r1["wall"] / (2.0 * r2["wall"]),
+        "sweep_parallel_efficiency": eff,
         "sweep_startup_s": max(0.0, r1["wall"] - r1["case_sum"]),
         "sweep_case_slowdown": r2["case_mean"] / r1["case_mean"],
+        "sweep_machine_efficiency_simulate": ceiling,
+        "sweep_machine_efficiency_python": machine_efficiency("python", 4 if tiny else 140),
+        "sweep_efficiency_at_one_worker_speed": r1["wall"] / (2.0 * wall2_unslowed),
     }

@@ -47,6 +47,14 @@ def test_figures_are_positive_and_finite(figures: dict[str, float]) -> None:
     assert math.isfinite(figures["scaling_exponent"])  # a slope; its sign is not fixed at tiny sizes
 
 
+def test_the_sweep_reports_the_machines_own_ceiling(figures: dict[str, float]) -> None:
+    # Efficiencies of two plain processes side by side (no sweep code): above 0, and not far
+    # above 1 (a process alone cannot be much slower than each of two).
+    for key in ("sweep_machine_efficiency_simulate", "sweep_machine_efficiency_python",
+                "sweep_efficiency_at_one_worker_speed"):
+        assert 0.0 < figures[key] < 1.5, (key, figures[key])
+
+
 def test_allocation_agrees_with_daqp(figures: dict[str, float]) -> None:
     assert 0.0 <= figures["allocation_max_error"] <= 1e-9
 
