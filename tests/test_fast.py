@@ -198,6 +198,8 @@ def test_step_energies_and_odometry_kernels_equal_their_source_and_numpy() -> No
         args = (A, vf, vp, Qh, lam, ws, m.rolling, m.joint, h, True)
         got = step_energies(*args)
         assert got == step_energies.py_func(*args)
+        # Without the quadratic forms (the closed loop's call): those two are 0, the rest the same bits.
+        assert step_energies(*args, False) == (0.0, 0.0, *got[2:])
         jr = m.joint_rates(vp)
         want = (0.5 * vf @ (A @ vf), 0.5 * vp @ (A @ vp), h * Qh @ vp, -lam @ ws, h * (m.rolling @ (ws * ws)),
                 h * (m.joint @ (jr * jr)))

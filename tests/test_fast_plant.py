@@ -417,6 +417,60 @@ def test_damped_step_metric_is_the_dense_sum_bit_for_bit(n: int) -> None:
         np.testing.assert_allclose(A, M + dt * m.damping_matrix(W), rtol=1e-13, atol=1e-15)
 
 
+def _full_products(q: np.ndarray, v: np.ndarray, m: object) -> tuple[np.ndarray, np.ndarray]:
+    """``M`` and ``W`` with every term of ``B_k``'s products summed, zeros and ones included (the
+    kernel's loops before it skipped them), in Python floats."""
+    n, kw = m.n, m.k  # type: ignore[attr-defined]
+    N = n + 3
+    M = np.zeros((N, N))
+    M[0, 0] += m.object_mass  # type: ignore[attr-defined]
+    M[1, 1] += m.object_mass  # type: ignore[attr-defined]
+    M[2, 2] += m.object_inertia  # type: ignore[attr-defined]
+    W = np.zeros((n * kw, N))
+    for k in range(n):
+        psi, theta = float(q[3 + k]), float(q[2])
+        cp, sp = math.cos(psi), math.sin(psi)
+        cb, sb = math.cos(theta - psi), math.sin(theta - psi)
+        jx, jy = -float(m.s[k, 1]), float(m.s[k, 0])  # type: ignore[attr-defined]
+        B = [[cp, sp, cb * jx - sb * jy, 0.0], [-sp, cp, sb * jx + cb * jy, 0.0], [0.0, 0.0, 0.0, 1.0]]
+        I = m.body_inertia[k]  # type: ignore[attr-defined]
+        IB = [[sum((float(I[r, j2]) * B[j2][j] for j2 in range(3)), 0.0) for j in range(4)] for r in range(3)]
+        cols = (0, 1, 2, 3 + k)
+        for i in range(4):
+            for j in range(4):
+                acc = 0.0
+                for r in range(3):
+                    acc += B[r][i] * IB[r][j]
+                M[cols[i], cols[j]] += acc
+        for w in range(kw):
+            for j in range(4):
+                acc = 0.0
+                for r in range(3):
+                    acc += float(m.wheel_jacobians[k, w, r]) * B[r][j]  # type: ignore[attr-defined]
+                W[k * kw + w, cols[j]] = acc
+    return M, W
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_step_matrices_skip_only_exact_zeros_bit_for_bit(n: int) -> None:
+    """The kernel leaves out ``B_k``'s exact zeros and one: ``M`` and ``W`` keep every bit, the
+    sign of each zero included (at rest, at right angles and at -0.0 the products are zeros of
+    either sign), against every term summed."""
+    from passivebot._fast.plant_kernels import step_matrices
+
+    m = _plant(n).model
+    rng = np.random.default_rng(40 + n)
+    N = n + 3
+    states = [(np.zeros(N), np.zeros(N)), (np.full(N, -0.0), np.full(N, -0.0)),
+              (np.full(N, 0.5 * math.pi), np.zeros(N)), (np.array([0.0, 0.0, -0.0] + [math.pi] * n), np.ones(N))]
+    states += [(rng.normal(0.0, 2.0, N), rng.normal(0.0, 1.0, N)) for _ in range(30)]
+    for q, v in states:
+        M, _, W, _, _ = step_matrices(q, v, m.s, m.body_inertia, m.wheel_jacobians, m.object_mass, m.object_inertia,
+                                      m.handles, np.zeros((1, 2)), m.rolling, m.joint_damping, 1e-3, m.has_damping)
+        M_full, W_full = _full_products(q, v, m)
+        assert M.tobytes() == M_full.tobytes() and W.tobytes() == W_full.tobytes()
+
+
 def test_a_guess_one_wheel_off_is_repaired_to_the_cold_partition() -> None:
     """A rejected guess is repaired (at most ``REPAIRS`` partitions) before daqp's path; the answer is the cold one."""
     plant, rec = _stick_slip(2, 60)

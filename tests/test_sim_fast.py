@@ -321,6 +321,40 @@ def test_the_loop_and_what_it_calls_each_step_count_no_references() -> None:
     assert counted == []
 
 
+@needs_numba
+@pytest.mark.parametrize("offset", [0.0, -0.0, 0.2])
+def test_the_loops_pusher_with_the_shared_cos_and_sin_is_the_pushers_force(offset: float) -> None:
+    """The loop computes ``cos``/``sin`` of the heading once a step for the pusher and the step
+    matrices; without an offset the pusher takes its direction from them as ``(c, s + offset)``,
+    which is ``(cos(theta + offset), sin(theta + offset))`` bit for bit, the sign of a zero
+    included. The force is then :meth:`Pusher.force`'s: bit for bit at rest, and to rounding
+    in motion (the reference's 2-element ``@`` is BLAS's dot, which fuses a multiply-add)."""
+    from passivebot._fast import loop_kernels as lk
+    from passivebot.human import Pusher
+
+    rng = np.random.default_rng(3)
+    thetas = [-0.0, 0.0, math.pi, -math.pi / 2, 5e-324, -5e-324, *rng.uniform(-4.0, 4.0, 40)]
+    if offset == 0.0:
+        for theta in thetas:
+            shared = np.array([math.cos(theta), math.sin(theta) + offset])
+            assert shared.tobytes() == np.array([math.cos(theta + offset), math.sin(theta + offset)]).tobytes()
+    h = Pusher(0.3, 150.0, 60.0, heading_offset=offset, handle=(-0.6, 0.1))
+    h.reset(np.random.default_rng(0))
+    Hc = np.zeros(lk.H_SIZE)
+    Hc[: lk.H_HANDLE] = h.speed, h.gain, h.max_force, h.heading_offset, h.feedforward
+    Hc[lk.H_HANDLE : lk.H_HANDLE + 2] = -0.6, 0.1
+    for i, theta in enumerate(thetas):
+        at_rest = i < 6
+        vel = (0.0, 0.0, 0.0) if at_rest else tuple(rng.normal(0.0, 0.4, 3))
+        want = h.force(0.001 * i, (0.0, 0.0, theta), vel)
+        got = np.array(lk._pusher(Hc, np.zeros(lk.HS_SIZE), None, None, 0.001 * i, theta, math.cos(theta),
+                                  math.sin(theta), *vel))
+        if at_rest:
+            assert got.tobytes() == want.tobytes(), (theta, got, want)
+        else:
+            np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-13)
+
+
 def test_wrap_angle_kernel_is_wrap_angle_bit_for_bit() -> None:
     from passivebot._fast.loop_kernels import _wrap_angle
 
@@ -362,7 +396,8 @@ def covered_scenarios(draw: st.DrawFn) -> Scenario:
         "robots": robots,
         "object": {"mass": draw(fl(5.0, 60.0)), "size": [length, width]},
         "human": {"model": "pusher", "handle": [draw(fl(-length / 2, length / 2)), 0.0],
-                  "speed": draw(fl(0.0, 0.8)), "gain": draw(fl(20.0, 200.0)), "max_force": draw(fl(10.0, 100.0))},
+                  "speed": draw(fl(0.0, 0.8)), "gain": draw(fl(20.0, 200.0)), "max_force": draw(fl(10.0, 100.0)),
+                  "heading_offset_deg": draw(st.sampled_from([0.0, -0.0, 0.0, 15.0]))},
         "path": draw(st.sampled_from([{"kind": "paper"}, {"kind": "loop"},
                                       {"kind": "line", "length": 2.0, "heading_deg": 30.0}])),
         "controller": {"name": draw(st.sampled_from(["distributed", "capacity"])), "kp": draw(fl(50.0, 400.0)),

@@ -601,8 +601,16 @@ def velocity_step_counted(
     work: FloatArray,
     iwork: Any,
     guess: Any,
+    cos_theta: float = math.nan,
+    sin_theta: float = math.nan,
+    quadratic: bool = True,
 ) -> tuple[int, int]:
-    """:func:`velocity_step_kernel`, also returning :func:`box_qp`'s iteration count (0: the guess was kept)."""
+    """:func:`velocity_step_kernel`, also returning :func:`box_qp`'s iteration count (0: the guess was kept).
+
+    The closed loop passes ``cos q[2]``, ``sin q[2]`` (which it computes for the pusher; NaN,
+    the default: computed here) and ``quadratic=False``: it does not use the two quadratic
+    energies (``out_energies[:2]`` are then 0, :func:`~passivebot._fast.plant_kernels.step_energies`).
+    """
     n = attachments.shape[0]
     kw = wheel_jacobians.shape[1]
     N = n + 3
@@ -644,8 +652,10 @@ def velocity_step_counted(
         for w in range(kw):
             yaw[k * kw + w] = 3 + k
 
+    ct = math.cos(q[2]) if math.isnan(cos_theta) else cos_theta
+    st = math.sin(q[2]) if math.isnan(sin_theta) else sin_theta
     step_matrices_into(q, v, attachments, body_inertia, wheel_jacobians, object_mass, object_inertia, handles,
-                       forces, rolling, joint_damping, dt, damped, M, A, W, Qh, rhs, sm)
+                       forces, rolling, joint_damping, dt, damped, M, A, W, Qh, rhs, sm, ct, st)
     # v_f and X = A^-1 W^T from one Cholesky factor of A (the reference's dposv).
     if not cholesky(A, LA, N):
         _forget(guess)
@@ -725,7 +735,7 @@ def velocity_step_counted(
         guess[on[a]] = side[a]
     for r in range(m):
         out_ws[r] = wheel_dot(W, r, yaw[r], out_v)
-    e = step_energies(A, out_vfree, out_v, Qh, out_impulses, out_ws, rolling, joint, dt, damped)
+    e = step_energies(A, out_vfree, out_v, Qh, out_impulses, out_ws, rolling, joint, dt, damped, quadratic)
     for i in range(6):
         out_energies[i] = e[i]
     return OK, iterations

@@ -188,9 +188,15 @@ def _sensor_noise(rng: Any, noise: Any, w_read: Any, j_read: Any) -> None:
 
 
 @jit_bare
-def _pusher(Hc: Any, hs: Any, noise_rng: Any, speed_rng: Any, t: float, theta: float, vx: float, vy: float,
-            omega: float) -> tuple[float, float]:
+def _pusher(Hc: Any, hs: Any, noise_rng: Any, speed_rng: Any, t: float, theta: float, c: float, s: float,
+            vx: float, vy: float, omega: float) -> tuple[float, float]:
     """:meth:`passivebot.human.Pusher.force` along the heading, the same operations in the same order.
+
+    ``c``, ``s`` are ``cos theta``, ``sin theta`` (the loop's, shared with the step matrices).
+    With no heading offset (``o`` = +-0.0) the direction ``(cos(theta + o), sin(theta + o))``
+    is ``(c, s + o)`` bit for bit: ``theta + o`` is ``theta`` but for ``theta = -0.0`` and
+    ``o = +0.0`` (then +0.0), ``cos`` is even, and ``sin`` is -0.0 only at -0.0, where
+    ``s + o`` gives the sign ``sin(theta + o)`` has.
 
     ``Hc`` (:data:`H_SIZE`): speed, gain, max force, heading offset, feedforward, handle
     (x, y), force-noise std and time constant, speed-variation fraction and mean interval.
@@ -199,10 +205,12 @@ def _pusher(Hc: Any, hs: Any, noise_rng: Any, speed_rng: Any, t: float, theta: f
     pusher's own two child generators, or None where that process is off (numba then compiles
     a version without it: the noiseless loop keeps the code it had).
     """
-    a = theta + Hc[H_OFFSET]
-    ex, ey = math.cos(a), math.sin(a)
+    if Hc[H_OFFSET] == 0.0:
+        ex, ey = c, s + Hc[H_OFFSET]
+    else:
+        a = theta + Hc[H_OFFSET]
+        ex, ey = math.cos(a), math.sin(a)
     push_limit = math.sqrt(max(0.0, Hc[H_MAX] ** 2 - 0.0**2))
-    c, s = math.cos(theta), math.sin(theta)
     hx, hy = Hc[H_HANDLE], Hc[H_HANDLE + 1]
     rx, ry = c * hx - s * hy, s * hx + c * hy
     v_along = (vx - omega * ry) * ex + (vy + omega * rx) * ey
@@ -328,7 +336,8 @@ def closed_loop(
             if S[S_NOW] >= finish_s:
                 S[S_COMPLETED], S[S_FINISH] = 1.0, t
         completed = S[S_COMPLETED] != 0.0
-        fx, fy = _pusher(Hc, hs, noise_rng, speed_rng, t, q[2], v[0], v[1], v[2])
+        ct, st = math.cos(q[2]), math.sin(q[2])  # for the pusher and the step matrices
+        fx, fy = _pusher(Hc, hs, noise_rng, speed_rng, t, q[2], ct, st, v[0], v[1], v[2])
         if r_phase == 0 or completed or i == n_steps:
             if not control:
                 s, d, lat = _path_errors(P, grid, q[0], q[1], S[S_HINT], window)
@@ -375,7 +384,7 @@ def closed_loop(
             status, _ = bk.velocity_step_counted(q, v, flat_levels, forces, dt, attachments, body_inertia,
                                                  wheel_jacobians, object_mass, object_inertia, handles, rolling,
                                                  joint_damping, joint, damped, out_v, out_vfree, out_imp, out_ws,
-                                                 out_stick, out_en, work, iwork, guess)
+                                                 out_stick, out_en, work, iwork, guess, ct, st, False)
         if status != 0:
             pending[0], pending[1] = fx, fy
             return PLANT_STEP, i  # the caller takes this plant step by the reference and resumes at i + 1

@@ -79,7 +79,8 @@ def step_matrices(
     Qh = np.empty(N)
     rhs = np.empty(N)
     step_matrices_into(q, v, attachments, body_inertia, wheel_jacobians, object_mass, object_inertia, handles,
-                       forces, rolling, joint_damping, dt, damped, M, A, W, Qh, rhs, np.empty(N + 9 * n + 24))
+                       forces, rolling, joint_damping, dt, damped, M, A, W, Qh, rhs, np.empty(N + 9 * n + 24),
+                       math.cos(q[2]), math.sin(q[2]))
     return M, A, W, Qh, rhs
 
 
@@ -104,12 +105,21 @@ def step_matrices_into(
     Qh: FloatArray,
     rhs: FloatArray,
     scratch: FloatArray,
+    ct: float,
+    st: float,
 ) -> None:
-    """:func:`step_matrices` written into caller buffers (no allocation; same operations, same order).
+    """:func:`step_matrices` written into caller buffers (no allocation; the same values bit for bit).
 
     ``M``, ``A`` (N, N), ``W`` (n k, N), ``Qh``, ``rhs`` (N,) are overwritten; ``scratch`` is a
     float array of at least ``N + 9 n + 24`` elements (``c(q, v)``, the blocks ``b_k`` of
-    ``B_k``, and two 3 x 4 temporaries).
+    ``B_k``, and two 3 x 4 temporaries). ``ct``, ``st`` are ``cos q[2]``, ``sin q[2]``: the
+    closed loop computes them once a step for the pusher and for this.
+
+    The products ``B_k`` (3 x 4 over columns 0, 1, 2, 3 + k) enters are summed without their
+    exact zeros (``B_k[2, :3]`` and ``B_k[:2, 3]``) and its one exact 1 (``B_k[2, 3]``), which
+    leaves every sum bit for bit: a sum that starts at +0.0 is never -0.0 (in round-to-nearest
+    ``x + y`` is -0.0 only if both are), so adding a finite number times 0.0 (+-0.0) changes
+    nothing, and ``x * 1.0 == x``. It skips about half the multiplications of ``M`` and ``W``.
     """
     n = attachments.shape[0]
     kw = wheel_jacobians.shape[1]
@@ -146,24 +156,23 @@ def step_matrices_into(
                 Bk[r, j] = b[3 * k + r, j]
         Bk[2, 3] = 1.0
         cols = (0, 1, 2, 3 + k)
+        # IB = I B_k: column j < 3 from B_k's rows 0-1 (row 2 is 0 there), column 3 from its
+        # row 2 alone (1; rows 0-1 are 0): the sums 0 + t0 + t1 (+ I[r, 2] * 0) and 0 + I[r, 2] * 1.
         for r in range(3):
+            for j in range(3):
+                IB[r, j] = (0.0 + I[r, 0] * Bk[0, j]) + I[r, 1] * Bk[1, j]
+            IB[r, 3] = 0.0 + I[r, 2]
+        # B_k^T IB: rows i < 3 of B_k^T from B_k's rows 0-1, row 3 from its row 2 (the 1).
+        for i in range(3):
             for j in range(4):
-                acc = 0.0
-                for m in range(3):
-                    acc += I[r, m] * Bk[m, j]
-                IB[r, j] = acc
-        for i in range(4):
-            for j in range(4):
-                acc = 0.0
-                for m in range(3):
-                    acc += Bk[m, i] * IB[m, j]
-                M[cols[i], cols[j]] += acc
+                M[cols[i], cols[j]] += (0.0 + Bk[0, i] * IB[0, j]) + Bk[1, i] * IB[1, j]
+        for j in range(4):
+            M[cols[3], cols[j]] += 0.0 + IB[2, j]
         for w in range(kw):
-            for j in range(4):
-                acc = 0.0
-                for m in range(3):
-                    acc += wheel_jacobians[k, w, m] * Bk[m, j]
-                W[k * kw + w, cols[j]] = acc
+            wj = wheel_jacobians[k, w]
+            for j in range(3):
+                W[k * kw + w, cols[j]] = (0.0 + wj[0] * Bk[0, j]) + wj[1] * Bk[1, j]
+            W[k * kw + w, cols[3]] = 0.0 + wj[2]
         if damped:
             # Wheel rows of robot k are 0 outside its 4 columns, so the other terms of
             # D[i, j] = sum_r W[r, i] rolling[r] W[r, j] are exact zeros: adding only these,
@@ -193,7 +202,6 @@ def step_matrices_into(
         for j in range(N):
             A[i, j] = M[i, j] + dt * (A[i, j] + joint_damping[i, j]) if damped else M[i, j]
     Qh[:] = 0.0
-    ct, st = math.cos(theta), math.sin(theta)
     for h in range(handles.shape[0]):
         rx = ct * handles[h, 0] - st * handles[h, 1]
         ry = st * handles[h, 0] + ct * handles[h, 1]
@@ -245,23 +253,27 @@ def step_energies(
     joint: FloatArray,
     dt: float,
     damped: bool,
+    quadratic: bool = True,
 ) -> tuple[float, float, float, float, float, float]:
     """Energy figures of one step (:class:`passivebot.plant.stepper.StepOutput`), J.
 
     Returns ``(½ v_f^T A v_f, ½ v+^T A v+, h Q_h . v+, -lambda . W v+, h Σ b phi_dot+²,
-    h Σ d (psi_dot+ - theta_dot+)²)``; the last two are 0 without damping.
+    h Σ d (psi_dot+ - theta_dot+)²)``; the last two are 0 without damping. Without
+    ``quadratic`` the first two are not computed (0.0): the closed loop only accumulates the
+    other four, and the two quadratic forms were a third of this function's work.
     """
     N = vp.shape[0]
     e_free = 0.0
     e_post = 0.0
-    for i in range(N):
-        af = 0.0
-        ap = 0.0
-        for j in range(N):
-            af += A[i, j] * v_free[j]
-            ap += A[i, j] * vp[j]
-        e_free += v_free[i] * af
-        e_post += vp[i] * ap
+    if quadratic:
+        for i in range(N):
+            af = 0.0
+            ap = 0.0
+            for j in range(N):
+                af += A[i, j] * v_free[j]
+                ap += A[i, j] * vp[j]
+            e_free += v_free[i] * af
+            e_post += vp[i] * ap
     work = 0.0
     for i in range(N):
         work += dt * Qh[i] * vp[i]
