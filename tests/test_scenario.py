@@ -462,3 +462,19 @@ def test_plant_params_carry_faults_lag_and_sensors() -> None:
         0.01,
         -0.01,
     )
+
+
+def test_equal_layouts_share_one_robot_and_a_signed_zero_does_not() -> None:
+    """Robots are built once per layout (a run builds each several times, a sweep thousands):
+    the same values give the same frozen instance, whose derived constants are then reused;
+    values that ``==`` calls equal but that compute differently (-0.0 and 0.0) do not."""
+    from passivebot.scenario import LayoutSpec, _omni_robot, build_plant_params
+
+    a = _omni_robot(LayoutSpec(wheel_angles_deg=(0.0, 120.0, 240.0)))
+    b = _omni_robot(LayoutSpec(wheel_angles_deg=(0.0, 120.0, 240.0)))
+    c = _omni_robot(LayoutSpec(wheel_angles_deg=(-0.0, 120.0, 240.0)))
+    assert a is b and a is not c
+    assert math.copysign(1.0, a.wheel_angles[0]) == 1.0 and math.copysign(1.0, c.wheel_angles[0]) == -1.0
+    sc = load_scenario("paper")
+    plants = [build_plant_params(sc) for _ in range(2)]
+    assert plants[0].robots[0].robot is plants[1].robots[1].robot  # the paper's two robots are alike

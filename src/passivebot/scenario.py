@@ -43,6 +43,7 @@ Assumptions of the built-ins (numbers the paper does not give)
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -457,7 +458,29 @@ def _controller_names() -> list[str]:
     return sorted(CONTROLLERS)
 
 
+def _exact(value: Any) -> Any:
+    """A cache key that tells apart what ``==`` does not: ``1`` and ``1.0``, ``0.0`` and ``-0.0``."""
+    if isinstance(value, tuple):
+        return tuple(_exact(v) for v in value)
+    return type(value).__name__, float(value).hex()
+
+
 def _omni_robot(layout: LayoutSpec) -> Any:
+    """The :class:`~passivebot.kinematics.OmniRobot` of ``layout``; one instance per layout.
+
+    A run builds each robot four times (validation, the plant, the plan) and a sweep runs
+    thousands of cases with the same robots; the robot is frozen, and the constants derived
+    from it (its Jacobian pseudo-inverses, the brake allocation's polygon table, which
+    :mod:`passivebot.brakes` keeps on the instance) are then computed once per layout instead
+    of once per build: about a fifth of a paper run's set-up.
+    """
+    return _omni_robot_of(_exact((layout.wheel_angles_deg, layout.wheel_radius, layout.wheel_distance,
+                                  layout.max_brake_torque, layout.speed_eps)), layout)
+
+
+@functools.lru_cache(maxsize=256)
+def _omni_robot_of(key: Any, layout: LayoutSpec) -> Any:
+    # Keyed by ``key`` alone in effect: equal keys come from layouts of the same values.
     from passivebot.kinematics import OmniRobot
 
     return OmniRobot(
