@@ -187,7 +187,6 @@ def test_final_state_is_the_python_loops(monkeypatch: pytest.MonkeyPatch) -> Non
 @pytest.mark.parametrize(
     "overrides",
     [
-        {"sensors": {"encoder_dropout": 0.05}},
         {"human": {"model": "steering", "speed": 0.3, "gain": 150.0, "max_force": 60.0}},
         {"controller": {"name": "nondistributed"}},
     ],
@@ -213,9 +212,16 @@ SHAKY = {"human": {"model": "pusher", "speed": 0.3, "gain": 150.0, "max_force": 
                    "speed_variation": {"fraction": 0.4, "mean_interval": 0.5}}}
 
 
+# Encoder dropout: each robot loses its reading at a control step with this probability (a
+# uniform draw per robot after the readings' noise); the robot then resets and releases its brakes.
+DROPOUT = {"sensors": {"encoder_dropout": 0.1}}
+NOISY_DROPOUT = {"sensors": {**NOISY["sensors"], "encoder_dropout": 0.1}}
+
+
 @needs_numba
 @pytest.mark.parametrize(("name", "random"), [("paper", NOISY), ("paper-inline", NOISY), ("three-robots", NOISY),
-                                             ("paper", SHAKY), ("paper", {**NOISY, **SHAKY})])
+                                             ("paper", SHAKY), ("paper", {**NOISY, **SHAKY}), ("paper", DROPOUT),
+                                             ("three-robots", NOISY_DROPOUT)])
 def test_noise_is_drawn_as_the_python_loop_draws_it(monkeypatch: pytest.MonkeyPatch, name: str,
                                                   random: dict[str, Any]) -> None:
     """The compiled loop draws each reading's noise from the plant's generator in the Python
@@ -233,6 +239,14 @@ def test_noise_is_drawn_as_the_python_loop_draws_it(monkeypatch: pytest.MonkeyPa
     _assert_same(ref, new)
     clean = simulate(load_scenario(name).with_overrides({"duration": 4.0}))
     assert not np.array_equal(clean.brake_commands, new.brake_commands)  # the noise did act
+    if "encoder_dropout" in random.get("sensors", {}):
+        # Readings were lost (10 % of 800 control steps a robot): a lost robot releases its
+        # brakes, so every robot's commands are all zero in more of the records than without
+        # (measured: 6 to 42 points more).
+        def released(r: Any) -> np.ndarray:
+            return np.asarray((np.asarray(r.brake_commands) == 0.0).all(axis=2).mean(axis=0))
+
+        assert np.all(released(new) - released(clean) > 0.03)
     if "human" in random:  # both limits of the noisy push were met: the 60 N and the "never pull"
         theta = new.object_pose[:, 2]
         along = new.human_force[:, 0] * np.cos(theta) + new.human_force[:, 1] * np.sin(theta)
@@ -244,7 +258,7 @@ def test_noise_is_drawn_as_the_python_loop_draws_it(monkeypatch: pytest.MonkeyPa
 def test_the_compiled_loop_leaves_the_plants_generator_where_the_python_loop_does() -> None:
     from passivebot.control import make_controller
 
-    sc = load_scenario("paper").with_overrides({"duration": 1.0, **NOISY, **SHAKY})
+    sc = load_scenario("paper").with_overrides({"duration": 1.0, **NOISY_DROPOUT, **SHAKY})
     sims = [Simulation(sc), Simulation(sc)]
     ctrls = [[make_controller(s.controller, s.plan, j) for j in range(s.n_robots)] for s in sims]
     assert sim_fast.run_compiled(sims[0], ctrls[0])

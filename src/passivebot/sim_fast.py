@@ -15,9 +15,11 @@ Python loop, which stays the reference, runs:
   no diagnosed fault);
 * a :class:`~passivebot.human.Pusher` pushing along the heading (its force noise and speed
   variation included, drawn from its own two generators as the Python loop does);
-* sensors without encoder dropout (wheel-speed, joint-angle and odometry noise, encoder
-  quantisation, the odometry radius error, brake lag and failed brakes are all covered: the
-  noise is drawn from the plant's own generator in the Python loop's order, the same numbers).
+* the three-wheel robots' sensors (wheel-speed, joint-angle and odometry noise, encoder
+  dropout, encoder quantisation, the odometry radius error, brake lag and failed brakes are
+  all covered: the noise and the dropouts are drawn from the plant's own generator in the
+  Python loop's order, the same numbers; a robot whose reading is lost resets and releases its
+  brakes, as the controllers do).
 
 A step the compiled code leaves to the reference (a controller's fallback, a command outside
 ``[0, tau_max]``, a brake step the compiled solver does not finish) makes the whole run start
@@ -128,7 +130,8 @@ def run_compiled(
     sens = p.sensors
     rng = sim.plant.rng
     noisy = sens.wheel_speed_noise > 0.0 or sens.joint_angle_noise > 0.0 or sens.odometry_increment_noise > 0.0
-    if sens.encoder_dropout > 0.0 or p.n_wheels != 3 or (noisy and rng is None):
+    random_readings = noisy or sens.encoder_dropout > 0.0
+    if p.n_wheels != 3 or (random_readings and rng is None):
         return False
     human = _human_packed(sim)
     offset = _heading_offset(sim.plan.orientation)  # the controllers' own test: one law
@@ -167,7 +170,7 @@ def run_compiled(
     noise = np.array([sens.wheel_speed_noise, sens.joint_angle_noise, sens.odometry_increment_noise])
     # A process that is off gets None, and numba compiles the loop without its draws: the
     # noiseless run keeps the machine code it had (a generator passed in cost it 5 %).
-    rng = rng if noisy else None
+    rng = rng if random_readings else None
     noise_rng = noise_rng if Hc[lk.H_NOISE] > 0.0 else None
     speed_rng = speed_rng if Hc[lk.H_FRACTION] > 0.0 else None
     # Where each generator stands, to put back if the run starts over in Python.
@@ -196,7 +199,7 @@ def run_compiled(
             model.s, model.body_inertia, model.wheel_jacobians, model.object_mass, model.object_inertia,
             model.handles, model.rolling, model.joint_damping, model.joint, model.has_damping,
             tau_max, p.brake_time_constant, fail_robot, fail_wheel, fail_zero, fail_value, fail_start, bfw,
-            sens.encoder_counts, sens.joint_encoder_counts, rng, noise,
+            sens.encoder_counts, sens.joint_encoder_counts, rng, noise, sens.encoder_dropout,
             q, v, levels, torques, angles, ws, odo, energy,
             consts, path, grid, tables, scratch, last, hints, res, feasible, commands, Hc, hs, noise_rng, speed_rng,
             offset,

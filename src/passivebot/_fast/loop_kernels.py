@@ -85,10 +85,11 @@ def loop_buffers(n: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Floats, in order: the human's force (1, 2), the flat brake levels, the step's impulses and
     wheel speeds (``n k`` each), ``v+`` and ``v_f`` (``n + 3`` each), the six step energies,
     then the robots' readings at a control step: wheel speeds (n, k) and joint angles (n,).
-    Integers: the previous step's partition (``n k``); booleans: the stuck wheels (``n k``).
+    Integers: the previous step's partition (``n k``); booleans: the stuck wheels (``n k``),
+    then which robots' readings came through at a control step (``n``: encoder dropout).
     """
     m, N = n * k, n + 3
-    return np.zeros(8 + 4 * m + 2 * N + n), np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.bool_)
+    return np.zeros(8 + 4 * m + 2 * N + n), np.zeros(m, dtype=np.int64), np.zeros(m + n, dtype=np.bool_)
 
 
 @jit_bare
@@ -242,6 +243,7 @@ def closed_loop(
     handles: Any, rolling: Any, joint_damping: Any, joint: Any, damped: bool,
     tau_max: Any, time_constant: float, fail_robot: Any, fail_wheel: Any, fail_zero: Any, fail_value: Any,
     fail_start: Any, body_from_wheels: Any, encoder_counts: int, joint_counts: int, rng: Any, noise: Any,
+    dropout: float,
     q: Any, v: Any, levels: Any, torques: Any, angles: Any, ws: Any, odo: Any, energy: Any,
     C: Any, P: Any, grid: Any, tables: Any, scratch: Any, last: Any, hints: Any, res: Any, feasible: Any,
     commands: Any, Hc: Any, hs: Any, noise_rng: Any, speed_rng: Any, heading_offset: float, window: float, S: Any,
@@ -263,7 +265,12 @@ def closed_loop(
     without any draw) and ``noise`` the standard deviations of the wheel-speed, joint-angle and
     odometry-increment noise (0: none, no draw); numba's ``Generator.normal``
     is numpy's algorithm on the same bit generator, so the loop draws the Python loop's numbers
-    in its order and leaves the generator where the Python loop would.
+    in its order and leaves the generator where the Python loop would. ``dropout`` is the
+    encoder dropout's probability (:meth:`Plant.observe <passivebot.plant.Plant.observe>`: a
+    uniform draw per robot after the readings' noise; a robot whose reading is lost does what
+    :meth:`RobotController.step <passivebot.control.RobotController.step>` does on an invalid
+    observation: it forgets its joint reading and path hint and releases its brakes, not
+    feasible); it needs ``rng``.
 
     The plant state ``q, v, levels, torques, angles, ws, odo`` (``(n, k)`` and ``(n, 3)``
     arrays) and ``energy`` (human work, brake, rolling, joint dissipation, J) are advanced in
@@ -296,6 +303,9 @@ def closed_loop(
     j_read = lw[8 + 4 * m + 2 * N : 8 + 4 * m + 2 * N + n]
     prev_guess = liw[:m]
     out_stick = lbw[:m]
+    valid = lbw[m : m + n]
+    for r in range(n):
+        valid[r] = True
     i = i0
     # i % control_every and i % record_every, kept as counters (an integer division costs
     # tens of cycles; a step at n = 2 is a few thousand)
@@ -315,7 +325,21 @@ def closed_loop(
                 j_read[r] = _quantise(q[3 + r] - q[2], joint_counts)
             if rng is not None:  # numba prunes this at compile time for a None (noiseless) rng
                 _sensor_noise(rng, noise, w_read, j_read)
+                if dropout > 0.0:  # then which readings came through, robot by robot
+                    for r in range(n):
+                        valid[r] = rng.random() >= dropout
             for r in range(n):
+                if not valid[r]:
+                    # RobotController.step on an invalid observation: reset(), then the safe
+                    # output (brakes released, no force, not feasible).
+                    last[r, 2] = 0.0
+                    hints[r] = math.nan
+                    feasible[r] = False
+                    for j in range(res.shape[1]):
+                        res[r, j] = 0.0
+                    for w in range(k):
+                        commands[r, w] = 0.0
+                    continue
                 jr = j_read[r]
                 code = _control_step(C[r], P, grid, tables[r], odo[r], w_read[r], jr, t, last[r, 0], last[r, 1],
                                      last[r, 2] != 0.0, hints[r], scratch[r], res[r])
