@@ -93,6 +93,26 @@ def jit_bare(fn: F) -> F:
     return compiled
 
 
+def jit_inline(fn: F) -> F:
+    """:func:`jit_bare`, and inlined into every compiled caller (numba's ``inline='always'``).
+
+    For the closed loop's per-step kernels: a call passes every array as its data pointer,
+    shape and strides (about ten values each, on the stack: one velocity step's call pushed
+    about 30 of them, the step matrices' 20 more) and returns its tuple through memory, and
+    LLVM inlines none of them across numba's function boundaries. Inlined, the same operations
+    run in the same order (the same bits), and the paper run took 0.874 of the time (median of
+    300 interleaved calls; quartiles 0.835 and 0.910), for the velocity step, the step
+    matrices and energies, the Cholesky factor and solves, the integration and the pusher.
+    Inlining the brake QP and the projection too gained about 3 % more but doubled the first
+    compilation (1.5 to 3.5 min), so they stay calls. Called from Python, a normal function.
+    """
+    if not ENABLED:
+        fn.py_func = fn  # type: ignore[attr-defined]
+        return fn
+    compiled: Any = _numba.njit(cache=True, nogil=True, _nrt=False, inline="always")(fn)
+    return compiled
+
+
 def jit_typed(signature: Callable[[Any], Any], *, nrt: bool = True) -> Callable[[F], F]:
     """Like :func:`jit`, for the one signature ``signature(numba.types)``, compiled when decorated.
 

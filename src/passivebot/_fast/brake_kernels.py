@@ -65,7 +65,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from passivebot._fast import jit_bare, jit_typed, view2d
+from passivebot._fast import jit_bare, jit_inline, jit_typed, view2d
 from passivebot._fast.plant_kernels import step_energies, step_matrices_into
 
 __all__ = [
@@ -120,7 +120,7 @@ def work_sizes(n: int, kw: int) -> tuple[int, int]:
     return nf, 6 * m
 
 
-@jit_bare
+@jit_inline
 def cholesky(A: FloatArray, L: FloatArray, n: int) -> bool:
     """Cholesky factor ``A[:n, :n] = L L^T`` (lower; reads the lower triangle of ``A``).
 
@@ -158,7 +158,7 @@ def cholesky_solve(L: FloatArray, n: int, x: FloatArray) -> None:
         x[i] = s / L[i, i]
 
 
-@jit_bare
+@jit_inline
 def cholesky_solve_columns(L: FloatArray, n: int, X: FloatArray, cols: int) -> None:
     """:func:`cholesky_solve` of each column of ``X[:n, :cols]`` in place, the columns side by side.
 
@@ -575,7 +575,7 @@ def project_stuck(
         v[j] = 0.0 if abs(out[j]) <= cut else out[j]
 
 
-@jit_bare
+@jit_inline
 def velocity_step_counted(
     q: FloatArray,
     v: FloatArray,

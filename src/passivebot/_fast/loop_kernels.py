@@ -39,7 +39,7 @@ import numpy as np
 from passivebot._fast import arrow_kernels as ak
 from passivebot._fast import brake_kernels as bk
 from passivebot._fast import control_kernels as ck
-from passivebot._fast import jit_bare, view2d
+from passivebot._fast import jit_bare, jit_inline, view2d
 from passivebot._fast.plant_kernels import kinetic_energy
 
 __all__ = ["DONE", "FALLBACK", "PLANT_STEP", "RUNNING", "S_SIZE", "closed_loop", "integrate", "loop_buffers",
@@ -188,7 +188,7 @@ def _sensor_noise(rng: Any, noise: Any, w_read: Any, j_read: Any) -> None:
             j_read[r] = j_read[r] + rng.normal(0.0, noise[1])
 
 
-@jit_bare
+@jit_inline
 def _pusher(Hc: Any, hs: Any, noise_rng: Any, speed_rng: Any, t: float, theta: float, c: float, s: float,
             vx: float, vy: float, omega: float) -> tuple[float, float]:
     """:meth:`passivebot.human.Pusher.force` along the heading, the same operations in the same order.
@@ -420,7 +420,7 @@ def closed_loop(
     return RUNNING, i
 
 
-@jit_bare
+@jit_inline
 def integrate(
     dt: float, vp: Any, impulses: Any, speeds: Any, energies: Any, q: Any, v: Any, torques: Any, angles: Any,
     ws: Any, odo: Any, energy: Any, body_from_wheels: Any, encoder_counts: int, rng: Any, odometry_noise: float,

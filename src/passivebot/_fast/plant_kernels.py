@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from passivebot._fast import jit, jit_bare, view2d
+from passivebot._fast import jit, jit_bare, jit_inline, view2d
 
 __all__ = ["kinetic_energy", "odometry_step", "step_energies", "step_matrices", "step_matrices_into"]
 
@@ -84,7 +84,7 @@ def step_matrices(
     return M, A, W, Qh, rhs
 
 
-@jit_bare
+@jit_inline
 def step_matrices_into(
     q: FloatArray,
     v: FloatArray,
@@ -241,7 +241,7 @@ def kinetic_energy(q: FloatArray, v: FloatArray, attachments: FloatArray, body_i
     return 0.5 * t
 
 
-@jit_bare
+@jit_inline
 def step_energies(
     A: FloatArray,
     v_free: FloatArray,
