@@ -5,14 +5,15 @@ Each sweep runs in a fresh process (``python -c``), through the public ``run_swe
 sweep -j N`` would: both pay the pool's start-up (the fork server importing the simulation and
 loading the compiled kernels), and neither inherits it from the other.
 
-The cases: 6 human speeds (0.2 to 0.5 m/s) x 4 durations (150 to 450 s on a 60 m x 40 m
-looping path, 196 m long, so the cases differ in length; the fastest human finishes the lap in
-about 390 s, which only shortens that case) = 24 cases, ~7 000 simulated seconds, about 12 s of
-work on one core with the compiled closed loop (about 1.6 µs a step). The start-up (~0.9 s)
-is serial, so it caps the efficiency by itself: the set is sized to keep it near a fifteenth of
-the work. The earlier sets were sized for slower steps: 6 to 15 s on the paper path for the
-Python loop's 170 µs step, then 12 of these cases for a 4 µs step, which at 1.6 µs were 5.5 s
-of work against 0.9 s of start-up (an efficiency of 0.88 at best, on an idle machine).
+The cases: 8 human speeds (0.2 to 0.55 m/s) x 5 durations (150 to 550 s on a 60 m x 40 m
+looping path, 196 m long, so the cases differ in length; the faster humans finish the lap in
+356 to 560 s, which only shortens those cases) = 40 cases, ~13 300 simulated seconds, about
+18 s of work on one core with the compiled closed loop (about 1.36 µs a step). The start-up
+(~1 s) is serial, so it caps the efficiency by itself: the set is sized to keep it near a
+fifteenth of the work. The earlier sets were sized for slower steps: 6 to 15 s on the paper
+path for the Python loop's 170 µs step, then 12 cases for a 4 µs step, then 24 (6 speeds x 4
+durations to 450 s) for 1.6 µs, which after the inlining of 2026-12-14 were 9.5 s of work
+against 1.0 s of start-up (0.90 at best with each case at its one-worker speed).
 
 Supporting figures: ``sweep_startup_s`` (the 1-worker wall time not spent in cases: pool
 start-up and the per-case writes) and ``sweep_case_slowdown`` (mean wall time of a case on 2
@@ -125,7 +126,7 @@ def machine_efficiency(kind: str, reps: int) -> float:
 
 
 def run(tiny: bool = False) -> dict[str, float]:
-    speeds, durations = ("0.3,0.4", "0.1") if tiny else ("0.2,0.25,0.3,0.35,0.4,0.5", "150,250,350,450")
+    speeds, durations = ("0.3,0.4", "0.1") if tiny else ("0.2:0.55:8", "150:550:5")
     r1 = sweep_run(1, speeds, durations)
     r2 = sweep_run(2, speeds, durations)
     # About 3 s of work a process (a paper run is ~40 ms, a Python loop ~22 ms), so that a
