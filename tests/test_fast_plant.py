@@ -430,7 +430,8 @@ def _full_products(q: np.ndarray, v: np.ndarray, m: object) -> tuple[np.ndarray,
     for k in range(n):
         psi, theta = float(q[3 + k]), float(q[2])
         cp, sp = math.cos(psi), math.sin(psi)
-        cb, sb = math.cos(theta - psi), math.sin(theta - psi)
+        ct, st = math.cos(theta), math.sin(theta)
+        cb, sb = ct * cp + st * sp, st * cp - ct * sp  # R(theta - psi), as the kernel forms it
         jx, jy = -float(m.s[k, 1]), float(m.s[k, 0])  # type: ignore[attr-defined]
         B = [[cp, sp, cb * jx - sb * jy, 0.0], [-sp, cp, sb * jx + cb * jy, 0.0], [0.0, 0.0, 0.0, 1.0]]
         I = m.body_inertia[k]  # type: ignore[attr-defined]

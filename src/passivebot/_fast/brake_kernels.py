@@ -124,8 +124,10 @@ def work_sizes(n: int, kw: int) -> tuple[int, int]:
 def cholesky(A: FloatArray, L: FloatArray, n: int) -> bool:
     """Cholesky factor ``A[:n, :n] = L L^T`` (lower; reads the lower triangle of ``A``).
 
-    Column by column (``dpotf2``'s order of operations). False if a pivot is not positive
-    (or not finite): ``A`` is not numerically positive definite, ``L`` is then garbage.
+    Column by column, each column scaled by the pivot's reciprocal (``dpotf2``'s ``DSCAL`` by
+    ``1 / L_jj``: one division a column instead of one an entry, and off the chain of dependent
+    operations). False if a pivot is not positive (or not finite): ``A`` is not numerically
+    positive definite, ``L`` is then garbage.
     """
     for j in range(n):
         d = A[j, j]
@@ -135,27 +137,33 @@ def cholesky(A: FloatArray, L: FloatArray, n: int) -> bool:
             return False
         d = math.sqrt(d)
         L[j, j] = d
+        inv = 1.0 / d
         for i in range(j + 1, n):
             s = A[i, j]
             for k in range(j):
                 s -= L[i, k] * L[j, k]
-            L[i, j] = s / d
+            L[i, j] = s * inv
     return True
 
 
 @jit_bare
 def cholesky_solve(L: FloatArray, n: int, x: FloatArray) -> None:
-    """Overwrite ``x[:n]`` by ``(L L^T)^-1 x[:n]`` (forward, then back substitution; ``dpotrs``)."""
+    """Overwrite ``x[:n]`` by ``(L L^T)^-1 x[:n]`` (forward, then back substitution; ``dpotrs``).
+
+    Each row is multiplied by ``1 / L_ii``: that division does not wait for the substitution,
+    so the CPU does it ahead, and the chain of dependent operations has a multiplication
+    (4 cycles) where a division (13 or more) was.
+    """
     for i in range(n):
         s = x[i]
         for k in range(i):
             s -= L[i, k] * x[k]
-        x[i] = s / L[i, i]
+        x[i] = s * (1.0 / L[i, i])
     for i in range(n - 1, -1, -1):
         s = x[i]
         for k in range(i + 1, n):
             s -= L[k, i] * x[k]
-        x[i] = s / L[i, i]
+        x[i] = s * (1.0 / L[i, i])
 
 
 @jit_inline
@@ -171,17 +179,17 @@ def cholesky_solve_columns(L: FloatArray, n: int, X: FloatArray, cols: int) -> N
             lik = L[i, k]
             for c in range(cols):
                 X[i, c] -= lik * X[k, c]
-        d = L[i, i]
+        d = 1.0 / L[i, i]
         for c in range(cols):
-            X[i, c] = X[i, c] / d
+            X[i, c] = X[i, c] * d
     for i in range(n - 1, -1, -1):
         for k in range(i + 1, n):
             lki = L[k, i]
             for c in range(cols):
                 X[i, c] -= lki * X[k, c]
-        d = L[i, i]
+        d = 1.0 / L[i, i]
         for c in range(cols):
-            X[i, c] = X[i, c] / d
+            X[i, c] = X[i, c] * d
 
 
 @jit_bare
