@@ -263,9 +263,14 @@ def _nearest_near(P: Any, grid: Any, px: float, py: float, hint: float, w: float
     p_s = p_d = 0.0
     p_lo = p_hi = False
     total = (k1 - k0 + 1) * ng
+    # Node idx is grid[j] of lap k, k = k0 + idx // ng, j = idx % ng, kept as counters: an
+    # integer division costs tens of cycles, and this loop runs at every control step.
+    k, j = k0, -1
     for idx in range(total + 1):
         if idx < total:
-            k, j = k0 + idx // ng, idx % ng
+            j += 1
+            if j == ng:
+                k, j = k + 1, 0
             c_hi = grid[j] + k * L if closed else grid[j]
             if not lo < c_hi < hi:
                 continue
@@ -334,9 +339,13 @@ def _path_at(P: Any, s: float) -> tuple[float, float, float, float, float, float
 
 
 @jit_bare
-def _rotate(theta: float, x: float, y: float, sign: float) -> tuple[float, float]:
-    """``kinematics._rotate`` of one vector: ``R(theta) v`` (sign > 0) or ``R(theta)^T v``."""
-    c, s = math.cos(theta), math.sin(theta)
+def _rotate(c: float, s: float, x: float, y: float, sign: float) -> tuple[float, float]:
+    """``kinematics._rotate`` of one vector by the angle of cosine ``c`` and sine ``s``:
+    ``R(theta) v`` (sign > 0) or ``R(theta)^T v``.
+
+    The caller computes ``cos`` and ``sin`` of each of its angles once (a control step rotates
+    by the object's heading and by the robot's yaw three or four times each).
+    """
     if sign > 0:
         return c * x - s * y, s * x + c * y
     return c * x + s * y, -s * x + c * y
@@ -444,14 +453,17 @@ def control_step(C: Any, P: Any, grid: Any, table: Any, od: Any, w: Any, joint: 
     x, y, psi = od[0], od[1], od[2]
     theta = psi - joint
     sx, sy = C[att + 2 * k], C[att + 2 * k + 1]
-    rx, ry = _rotate(theta, sx, sy, 1.0)
+    ce, se = math.cos(theta), math.sin(theta)  # each angle's cos and sin once (_rotate)
+    cp, sp = math.cos(psi), math.sin(psi)
+    ce2, se2 = math.cos(theta + 0.5 * math.pi), math.sin(theta + 0.5 * math.pi)
+    rx, ry = _rotate(ce, se, sx, sy, 1.0)
     pox, poy = x - rx, y - ry
     nu0 = w[0] * C[C_PINV] + w[1] * C[C_PINV + 1] + w[2] * C[C_PINV + 2]
     nu1 = w[0] * C[C_PINV + 3] + w[1] * C[C_PINV + 4] + w[2] * C[C_PINV + 5]
     nu2 = w[0] * C[C_PINV + 6] + w[1] * C[C_PINV + 7] + w[2] * C[C_PINV + 8]
-    vkx, vky = _rotate(psi, nu0, nu1, 1.0)
+    vkx, vky = _rotate(cp, sp, nu0, nu1, 1.0)
     rate = nu2 - joint_rate
-    ux, uy = _rotate(theta + 0.5 * math.pi, sx, sy, 1.0)
+    ux, uy = _rotate(ce2, se2, sx, sy, 1.0)
     vox, voy = vkx - rate * ux, vky - rate * uy
     if not (math.isfinite(pox) and math.isfinite(poy) and math.isfinite(vox) and math.isfinite(voy)):
         return FALLBACK
@@ -473,8 +485,6 @@ def control_step(C: Any, P: Any, grid: Any, table: Any, od: Any, w: Any, joint: 
     E[E_S], E[E_POINT], E[E_POINT + 1], E[E_REF_HEADING] = s, px, py, heading
     E[E_SDOT], E[E_REF_RATE] = s_dot, ref_rate
     # Every robot (eqs. 16–21), then the share (eqs. 22–23).
-    ce, se = math.cos(theta), math.sin(theta)
-    ce2, se2 = math.cos(theta + 0.5 * math.pi), math.sin(theta + 0.5 * math.pi)
     cr, sr = math.cos(heading), math.sin(heading)
     cr2, sr2 = math.cos(heading + 0.5 * math.pi), math.sin(heading + 0.5 * math.pi)
     vdx, vdy = s_dot * tx, s_dot * ty
@@ -513,7 +523,7 @@ def control_step(C: Any, P: Any, grid: Any, table: Any, od: Any, w: Any, joint: 
     elif not unable_k and C[rnorm + k] > 0.0:
         mag = share * math.copysign(1.0, n_un) if n_un else 0.0
         comp_x, comp_y = mag * C[unit + 2 * k], mag * C[unit + 2 * k + 1]
-    cwx, cwy = _rotate(theta, comp_x, comp_y, 1.0)
+    cwx, cwy = _rotate(ce, se, comp_x, comp_y, 1.0)
     fwx, fwy = fkx + cwx, fky + cwy
     if not (math.isfinite(fwx) and math.isfinite(fwy)):
         return NONFINITE_FORCE
@@ -522,11 +532,11 @@ def control_step(C: Any, P: Any, grid: Any, table: Any, od: Any, w: Any, joint: 
         if speed > C[C_LIMIT_SPEED]:
             fwx, fwy = C[C_LIMIT_NEGC] * vox / speed, C[C_LIMIT_NEGC] * voy / speed
     # RobotController._allocate (with CapacityController.brake_target), eq. 10.
-    bx, by = _rotate(psi, fwx, fwy, -1.0)
+    bx, by = _rotate(cp, sp, fwx, fwy, -1.0)
     w0, w1, w2 = w[0], w[1], w[2]
     if C[C_MODE] != 0.0:
-        awx, awy = _rotate(theta, C[C_ARM], C[C_ARM + 1], 1.0)
-        arx, ary = _rotate(psi, awx, awy, -1.0)
+        awx, awy = _rotate(ce, se, C[C_ARM], C[C_ARM + 1], 1.0)
+        arx, ary = _rotate(cp, sp, awx, awy, -1.0)
         eps = table[12]
         idx = 0
         for x_ in (w0, w1, w2):
@@ -534,7 +544,7 @@ def control_step(C: Any, P: Any, grid: Any, table: Any, od: Any, w: Any, joint: 
         base = FACES + FACE_SIZE * idx
         bx, by = _weighted_projection(C, table, base + 1, int(table[base]), arx, ary, bx, by)
     _inside, f0, f1, t0, t1, t2 = project_one(table, w0, w1, w2, bx, by)
-    gx, gy = _rotate(psi, f0, f1, 1.0)
+    gx, gy = _rotate(cp, sp, f0, f1, 1.0)
     res[0], res[1], res[2] = abs(t0), abs(t1), abs(t2)
     res[3], res[4], res[5], res[6] = fwx, fwy, gx, gy
     ax_, ay_ = fwx - gx, fwy - gy
