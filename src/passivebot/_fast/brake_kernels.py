@@ -690,22 +690,21 @@ def velocity_step_counted(
         out_v[i] = out_vfree[i]
     iterations = 0
     if ma > 0:
-        # H = Wa Xa symmetrised, f = Wa v_f (over the applied brakes only).
-        # H[a, c] is wheel_dot of W's row on[a] with X's column on[c], written out (as a call
-        # it cost half as much again).
+        # H = Wa Xa, f = Wa v_f (over the applied brakes only). H[a, c] is wheel_dot of W's row
+        # on[a] with X's column on[c], written out (as a call it cost half as much again), for
+        # c >= a and mirrored: H is symmetric, and its two triangles differ by rounding only
+        # (the reference averages them: 0.5 (H + H^T); one triangle is as accurate and does
+        # 21 of the 36 products at n = 2, with no second pass).
         for a in range(ma):
             ra = on[a]
             ya = yaw[ra]
-            for c in range(ma):
+            for c in range(a, ma):
                 rc = on[c]
-                H[a, c] = (((0.0 + W[ra, 0] * X[0, rc]) + W[ra, 1] * X[1, rc]) + W[ra, 2] * X[2, rc]
-                           + W[ra, ya] * X[ya, rc])
-        for a in range(ma):
-            for c in range(a + 1, ma):
-                h = 0.5 * (H[a, c] + H[c, a])
+                h = (((0.0 + W[ra, 0] * X[0, rc]) + W[ra, 1] * X[1, rc]) + W[ra, 2] * X[2, rc]
+                     + W[ra, ya] * X[ya, rc])
                 H[a, c] = h
                 H[c, a] = h
-            f[a] = wheel_dot(W, on[a], yaw[on[a]], out_vfree)
+            f[a] = wheel_dot(W, ra, ya, out_vfree)
         # The guess, over the applied brakes (a wheel released since is simply left out).
         warm = True
         for r in range(m):
