@@ -254,6 +254,31 @@ def test_noise_is_drawn_as_the_python_loop_draws_it(monkeypatch: pytest.MonkeyPa
         assert np.min(np.abs(along)) < 1e-12
 
 
+# A path that crosses itself at (0.5, 0): out along y = 0, round two corners, back down x = 0.5.
+CROSSING = {"path": {"kind": "waypoints", "points": [[0.0, 0.0], [1.0, 0.0], [1.0, 0.6], [0.5, 0.6], [0.5, -0.6]],
+                     "corner_radius": 0.2},
+            "initial_offset": {"position": [0.0, 0.0], "heading_deg": 0.0}}
+
+
+@needs_numba
+def test_a_lost_reading_forgets_the_path_hint_as_the_python_loop_does(monkeypatch: pytest.MonkeyPatch) -> None:
+    """After a lost reading a robot's next search is global, with no hint (``reset()``).
+
+    On the shipped paths a hinted and a global search find the same point, so only a path that
+    passes a point twice tells them apart: at the second pass of the crossing (t = 13 s) the
+    global search may pick the first. A compiled loop that kept the stale hint was measured
+    0.62 N m off the Python loop in the brake commands here; the loops agree to rounding.
+    """
+    sc = load_scenario("paper").with_overrides({"duration": 15.0, **CROSSING, **DROPOUT})
+    ref = _reference(monkeypatch, sc)
+    calls = _used(monkeypatch)
+    new = simulate(sc)
+    assert calls == [True]
+    _assert_same(ref, new)
+    progress = np.asarray(new.progress)
+    assert progress[-1] > 2.5  # the run did reach the second pass (s = 2.48 at the crossing)
+
+
 @needs_numba
 def test_the_compiled_loop_leaves_the_plants_generator_where_the_python_loop_does() -> None:
     from passivebot.control import make_controller
