@@ -254,6 +254,27 @@ def test_noise_is_drawn_as_the_python_loop_draws_it(monkeypatch: pytest.MonkeyPa
         assert np.min(np.abs(along)) < 1e-12
 
 
+@needs_numba
+@pytest.mark.parametrize("overrides", [{}, {"controller": {"name": "capacity"}}, {"sensors": {"encoder_counts": 1024}},
+                                       {"brakes": {"lag": 0.02}}, DROPOUT])
+def test_the_loop_compiled_for_two_robots_records_the_general_loops_bits(
+        monkeypatch: pytest.MonkeyPatch, overrides: dict[str, Any]) -> None:
+    """``closed_loop_2x3`` is ``closed_loop``'s source with the counts as constants: the same
+    operations in the same order, so every recorded byte is the general loop's (quantised
+    encoders included, where a rounding's difference would grow to a percent of the metrics)."""
+    import passivebot._fast.loop_kernels as lk
+
+    assert lk.loop_for(2, 3) is lk.closed_loop_2x3 and lk.loop_for(3, 3) is lk.closed_loop
+    assert lk.closed_loop_2x3 is not lk.closed_loop
+    sc = load_scenario("paper").with_overrides({"duration": 6.0, **overrides})
+    fixed = simulate(sc)
+    monkeypatch.setattr(lk, "loop_for", lambda n, k: lk.closed_loop)
+    general = simulate(sc)
+    for key in (*COLUMNS, "feasible", "control_feasible"):
+        assert np.asarray(getattr(fixed, key)).tobytes() == np.asarray(getattr(general, key)).tobytes(), key
+    assert fixed.metrics == general.metrics
+
+
 # A path that crosses itself at (0.5, 0): out along y = 0, round two corners, back down x = 0.5.
 CROSSING = {"path": {"kind": "waypoints", "points": [[0.0, 0.0], [1.0, 0.0], [1.0, 0.6], [0.5, 0.6], [0.5, -0.6]],
                      "corner_radius": 0.2},
@@ -307,13 +328,13 @@ def test_a_step_left_to_the_reference_reruns_the_whole_run_in_python(monkeypatch
 
     sc = load_scenario("paper").with_overrides({"duration": 1.0, **({**NOISY, **SHAKY} if noisy else {})})
     ref = _reference(monkeypatch, sc)
-    real = lk.closed_loop
+    real = lk.loop_for(2, 3)
 
     def fails_half_way(i0: int, i1: int, *args: Any) -> tuple[int, int]:
         code, i = real(i0, min(i1, 400), *args)
         return (lk.FALLBACK, i) if i >= 400 else (code, i)
 
-    monkeypatch.setattr(lk, "closed_loop", fails_half_way)
+    monkeypatch.setattr(lk, "loop_for", lambda n, k: fails_half_way)
     calls = _used(monkeypatch)
     new = simulate(sc)
     assert calls == [False]
@@ -353,7 +374,7 @@ def test_the_loop_and_what_it_calls_each_step_count_no_references() -> None:
     from passivebot._fast import loop_kernels as lk
     from passivebot._fast import plant_kernels as pk
 
-    per_step = [lk.closed_loop, lk.integrate, lk._record, lk._control_step, lk._path_errors, lk._pusher,
+    per_step = [lk.closed_loop, lk.closed_loop_2x3, lk.integrate, lk._record, lk._control_step, lk._path_errors, lk._pusher,
                 lk._quantise, lk._wrap_angle, bk.velocity_step_counted, ak.arrow_velocity_step, pk.kinetic_energy,
                 ck._nearest_near, ck._nearest_global, ck._path_at, ck.pairwise_sum]
     counted = [f.py_func.__name__ for f in per_step if f.targetoptions.get("_nrt", True)]

@@ -34,11 +34,13 @@ from collections.abc import Iterable, Mapping
 _CHILD = r"""
 import json, os, re, sys, time
 from passivebot.scenario import load_scenario
-from passivebot.sim import simulate
+from passivebot.sim import Simulation, simulate
 import passivebot._fast.loop_kernels as lk
 sc = load_scenario(sys.argv[1])
 simulate(sc)
-lib = next(iter(lk.closed_loop.overloads.values())).library
+p = Simulation(sc).params
+loop = lk.loop_for(p.n_robots, p.n_wheels)  # the one simulate ran (closed_loop_2x3 for two robots)
+lib = next(iter(loop.overloads.values())).library
 names = re.findall(r"\ndefine [^@]*@([\w.$]+)\(", lib.get_llvm_str())
 addrs = {}
 for name in names:

@@ -192,9 +192,10 @@ def run_compiled(
         # Mapped columns are released every few thousand samples, so the loop runs in chunks
         # of that many records (a chunk's call costs about a microsecond).
         chunk = min(chunk, RELEASE_ROWS * sim.record_every)
+    loop = lk.loop_for(n, k)  # two robots of three wheels: the loop compiled for those counts
     i, code = 0, lk.RUNNING
     while code == lk.RUNNING:
-        code, i = lk.closed_loop(
+        code, i = loop(
             i, min(i + chunk, sim.n_steps + 1), sim.n_steps, sim.control_every, sim.record_every, p.dt, sim._finish_s,
             model.s, model.body_inertia, model.wheel_jacobians, model.object_mass, model.object_inertia,
             model.handles, model.rolling, model.joint_damping, model.joint, model.has_damping,

@@ -17,10 +17,11 @@ import hashlib
 import importlib
 import importlib.util
 import os
+import types
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-__all__ = ["DISABLE_ENV", "ENABLED", "HAVE_NUMBA", "entry_point", "jit", "jit_bare", "jit_typed"]
+__all__ = ["DISABLE_ENV", "ENABLED", "HAVE_NUMBA", "entry_point", "jit", "jit_bare", "jit_typed", "specialise"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -111,6 +112,27 @@ def jit_inline(fn: F) -> F:
         return fn
     compiled: Any = _numba.njit(cache=True, nogil=True, _nrt=False, inline="always")(fn)
     return compiled
+
+
+def specialise(fn: F, name: str, **constants: Any) -> F:
+    """A :func:`jit_bare` kernel compiled again, as ``name``, with module globals replaced by ``constants``.
+
+    numba freezes the value of a global the kernel reads into its machine code, so a branch on
+    it is decided when compiling and a loop bounded by it has a constant trip count (LLVM
+    unrolls the short ones). The copy is the same code object with its own globals (a copy of
+    the module's, taken now: call this after everything the kernel uses is defined) and its
+    own name, so its own entry in numba's cache. Without numba, the copy runs interpreted.
+    """
+    py = getattr(fn, "py_func", fn)
+    scope = dict(py.__globals__)
+    scope.update(constants)
+    copy = types.FunctionType(py.__code__, scope, name, py.__defaults__, py.__closure__)
+    copy.__qualname__ = name
+    copy.__module__ = py.__module__
+    copy.__doc__ = py.__doc__
+    copy.__annotations__ = dict(py.__annotations__)
+    copy.__kwdefaults__ = py.__kwdefaults__
+    return jit_bare(copy)  # type: ignore[arg-type]
 
 
 def jit_typed(signature: Callable[[Any], Any], *, nrt: bool = True) -> Callable[[F], F]:

@@ -612,15 +612,21 @@ def velocity_step_counted(
     cos_theta: float = math.nan,
     sin_theta: float = math.nan,
     quadratic: bool = True,
+    n: int = 0,
+    kw: int = 0,
 ) -> tuple[int, int]:
     """:func:`velocity_step_kernel`, also returning :func:`box_qp`'s iteration count (0: the guess was kept).
 
     The closed loop passes ``cos q[2]``, ``sin q[2]`` (which it computes for the pusher; NaN,
     the default: computed here) and ``quadratic=False``: it does not use the two quadratic
     energies (``out_energies[:2]`` are then 0, :func:`~passivebot._fast.plant_kernels.step_energies`).
+    ``n``, ``kw``: the robot and wheel counts, 0 (the default) to read them from
+    ``attachments`` and ``wheel_jacobians``; a loop compiled for fixed counts passes constants,
+    and this function, inlined, is then compiled for them
+    (:data:`passivebot._fast.loop_kernels.FIXED_N`).
     """
-    n = attachments.shape[0]
-    kw = wheel_jacobians.shape[1]
+    if n == 0:
+        n, kw = attachments.shape[0], wheel_jacobians.shape[1]
     N = n + 3
     m = n * kw
     # Float workspace, in order: M, A, LA, W, X (N, m + 1), step_matrices scratch, rhs, Qh, then
@@ -663,7 +669,7 @@ def velocity_step_counted(
     ct = math.cos(q[2]) if math.isnan(cos_theta) else cos_theta
     st = math.sin(q[2]) if math.isnan(sin_theta) else sin_theta
     step_matrices_into(q, v, attachments, body_inertia, wheel_jacobians, object_mass, object_inertia, handles,
-                       forces, rolling, joint_damping, dt, damped, M, A, W, Qh, rhs, sm, ct, st)
+                       forces, rolling, joint_damping, dt, damped, M, A, W, Qh, rhs, sm, ct, st, n, kw)
     # v_f and X = A^-1 W^T from one Cholesky factor of A (the reference's dposv).
     if not cholesky(A, LA, N):
         _forget(guess)
@@ -742,7 +748,7 @@ def velocity_step_counted(
         guess[on[a]] = side[a]
     for r in range(m):
         out_ws[r] = wheel_dot(W, r, yaw[r], out_v)
-    e = step_energies(A, out_vfree, out_v, Qh, out_impulses, out_ws, rolling, joint, dt, damped, quadratic)
+    e = step_energies(A, out_vfree, out_v, Qh, out_impulses, out_ws, rolling, joint, dt, damped, quadratic, n, kw)
     for i in range(6):
         out_energies[i] = e[i]
     return OK, iterations

@@ -39,11 +39,11 @@ import numpy as np
 from passivebot._fast import arrow_kernels as ak
 from passivebot._fast import brake_kernels as bk
 from passivebot._fast import control_kernels as ck
-from passivebot._fast import jit_bare, jit_inline, view2d
+from passivebot._fast import jit_bare, jit_inline, specialise, view2d
 from passivebot._fast.plant_kernels import kinetic_energy
 
-__all__ = ["DONE", "FALLBACK", "PLANT_STEP", "RUNNING", "S_SIZE", "closed_loop", "integrate", "loop_buffers",
-           "workspace"]
+__all__ = ["DONE", "FALLBACK", "PLANT_STEP", "RUNNING", "S_SIZE", "closed_loop", "closed_loop_2x3", "integrate",
+           "loop_for", "loop_buffers", "workspace"]
 
 #: Return codes of :func:`closed_loop`.
 RUNNING, DONE, FALLBACK, PLANT_STEP = 0, 1, 2, 3
@@ -64,6 +64,16 @@ _control_step = jit_bare(ck.control_step.py_func)  # type: ignore[attr-defined]
 #: the loop (after the dense step's bit-exact speed-ups), a closed-loop step at n = 4 costs
 #: 3.3 us dense and 2.5 us arrow; at n = 8, 7.1 us dense and 4.2 us arrow.
 ARROW_MIN_ROBOTS = 6
+
+#: The robot and wheel counts :func:`closed_loop` is compiled for (0: read from the arrays). The
+#: module's own value is 0; :data:`closed_loop_2x3` is the same source compiled with 2 and 3
+#: (:func:`passivebot._fast.specialise`): numba freezes a global into the machine code, so every
+#: loop over robots, wheels and coordinates of the loop and of the kernels inlined into it
+#: has a constant trip count, which LLVM unrolls, and the arrays' offsets and strides fold
+#: into constants. The operations and their order are those of the general loop (the same
+#: bits). Measured on the paper run (two robots of three wheels): 0.80 of the general loop's
+#: time (median of 200 interleaved calls, quartiles 0.775 and 0.854).
+FIXED_N, FIXED_K = 0, 0
 
 
 def workspace(n: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -289,7 +299,9 @@ def closed_loop(
     ``guess``).
     """
     n, k = levels.shape
-    N = q.shape[0]
+    if FIXED_N != 0:  # a copy compiled for fixed counts (closed_loop_2x3): constants, not the shape
+        n, k = FIXED_N, FIXED_K
+    N = n + 3
     nf = fail_robot.shape[0]
     m = n * k
     forces = view2d(lw, 0, 1, 2)
@@ -408,12 +420,12 @@ def closed_loop(
             status, _ = bk.velocity_step_counted(q, v, flat_levels, forces, dt, attachments, body_inertia,
                                                  wheel_jacobians, object_mass, object_inertia, handles, rolling,
                                                  joint_damping, joint, damped, out_v, out_vfree, out_imp, out_ws,
-                                                 out_stick, out_en, work, iwork, guess, ct, st, False)
+                                                 out_stick, out_en, work, iwork, guess, ct, st, False, n, k)
         if status != 0:
             pending[0], pending[1] = fx, fy
             return PLANT_STEP, i  # the caller takes this plant step by the reference and resumes at i + 1
         integrate(dt, out_v, out_imp, out_ws, out_en, q, v, torques, angles, ws, odo, energy, body_from_wheels,
-                  encoder_counts, rng, noise[2])
+                  encoder_counts, rng, noise[2], n, k)
         i += 1
         c_phase = 0 if c_phase + 1 == control_every else c_phase + 1
         r_phase = 0 if r_phase + 1 == record_every else r_phase + 1
@@ -424,6 +436,7 @@ def closed_loop(
 def integrate(
     dt: float, vp: Any, impulses: Any, speeds: Any, energies: Any, q: Any, v: Any, torques: Any, angles: Any,
     ws: Any, odo: Any, energy: Any, body_from_wheels: Any, encoder_counts: int, rng: Any, odometry_noise: float,
+    n: int = 0, k: int = 0,
 ) -> None:
     """The rest of :meth:`Plant.step <passivebot.plant.Plant.step>` after its velocity step, in place.
 
@@ -432,9 +445,11 @@ def integrate(
     :func:`~passivebot._fast.plant_kernels.odometry_step`'s arithmetic from the encoder
     increments, plus their noise from ``rng`` when ``odometry_noise > 0``, drawn wheel by
     wheel in the order of the Python loop's ``(n, k)`` array) and the cumulative energies from
-    the step's ``energies`` (the six of :class:`~passivebot.plant.stepper.StepOutput`).
+    the step's ``energies`` (the six of :class:`~passivebot.plant.stepper.StepOutput`). ``n``,
+    ``k``: the robot and wheel counts, 0 (the default) to read them from ``ws``.
     """
-    n, k = ws.shape
+    if n == 0:
+        n, k = ws.shape
     for r in range(n):
         d0 = d1 = d2 = 0.0
         for w in range(k):
@@ -457,7 +472,7 @@ def integrate(
         odo[r, 0] += c * d0 - sn * d1
         odo[r, 1] += sn * d0 + c * d1
         odo[r, 2] += d2
-    for j in range(q.shape[0]):
+    for j in range(n + 3):
         q[j] = q[j] + dt * vp[j]
         v[j] = vp[j]
     energy[0] = energy[0] + energies[2]
@@ -501,3 +516,12 @@ def _record(
     r_pos[row] = S[S_DIST]
     r_lat[row] = S[S_LAT]
     r_orient[row] = _wrap_angle(q[2] - (h + heading_offset))
+
+
+#: :func:`closed_loop` compiled for two robots of three wheels (the paper's), see :data:`FIXED_N`.
+closed_loop_2x3 = specialise(closed_loop, "closed_loop_2x3", FIXED_N=2, FIXED_K=3)
+
+
+def loop_for(n: int, k: int) -> Any:
+    """The compiled loop for ``n`` robots of ``k`` wheels: :data:`closed_loop_2x3` or :func:`closed_loop`."""
+    return closed_loop_2x3 if (n, k) == (2, 3) else closed_loop

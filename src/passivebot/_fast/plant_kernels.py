@@ -107,13 +107,17 @@ def step_matrices_into(
     scratch: FloatArray,
     ct: float,
     st: float,
+    n: int = 0,
+    kw: int = 0,
 ) -> None:
     """:func:`step_matrices` written into caller buffers (no allocation; the same values bit for bit).
 
     ``M``, ``A`` (N, N), ``W`` (n k, N), ``Qh``, ``rhs`` (N,) are overwritten; ``scratch`` is a
     float array of at least ``N + 9 n + 24`` elements (``c(q, v)``, the blocks ``b_k`` of
     ``B_k``, and two 3 x 4 temporaries). ``ct``, ``st`` are ``cos q[2]``, ``sin q[2]``: the
-    closed loop computes them once a step for the pusher and for this.
+    closed loop computes them once a step for the pusher and for this. ``n``, ``kw``: the robot
+    and wheel counts, 0 (the default) to read them from ``attachments`` and ``wheel_jacobians``
+    (:data:`passivebot._fast.loop_kernels.FIXED_N`: a loop compiled for fixed counts passes constants).
 
     The products ``B_k`` (3 x 4 over columns 0, 1, 2, 3 + k) enters are summed without their
     exact zeros (``B_k[2, :3]`` and ``B_k[:2, 3]``) and its one exact 1 (``B_k[2, 3]``), which
@@ -121,8 +125,8 @@ def step_matrices_into(
     ``x + y`` is -0.0 only if both are), so adding a finite number times 0.0 (+-0.0) changes
     nothing, and ``x * 1.0 == x``. It skips about half the multiplications of ``M`` and ``W``.
     """
-    n = attachments.shape[0]
-    kw = wheel_jacobians.shape[1]
+    if n == 0:
+        n, kw = attachments.shape[0], wheel_jacobians.shape[1]
     N = n + 3
     theta, thd = q[2], v[2]
     c = scratch[:N]
@@ -259,15 +263,22 @@ def step_energies(
     dt: float,
     damped: bool,
     quadratic: bool = True,
+    n: int = 0,
+    kw: int = 0,
 ) -> tuple[float, float, float, float, float, float]:
     """Energy figures of one step (:class:`passivebot.plant.stepper.StepOutput`), J.
 
     Returns ``(½ v_f^T A v_f, ½ v+^T A v+, h Q_h . v+, -lambda . W v+, h Σ b phi_dot+²,
     h Σ d (psi_dot+ - theta_dot+)²)``; the last two are 0 without damping. Without
     ``quadratic`` the first two are not computed (0.0): the closed loop only accumulates the
-    other four, and the two quadratic forms were a third of this function's work.
+    other four, and the two quadratic forms were a third of this function's work. ``n``, ``kw``:
+    the robot and wheel counts, 0 (the default) to read them from ``vp``, ``ws`` and ``joint``
+    (as :func:`step_matrices_into`).
     """
-    N = vp.shape[0]
+    if n == 0:
+        N, m, nj = vp.shape[0], ws.shape[0], joint.shape[0]
+    else:
+        N, m, nj = n + 3, n * kw, n
     e_free = 0.0
     e_post = 0.0
     if quadratic:
@@ -283,17 +294,17 @@ def step_energies(
     for i in range(N):
         work += dt * Qh[i] * vp[i]
     brake = 0.0
-    for i in range(ws.shape[0]):
+    for i in range(m):
         brake += impulses[i] * ws[i]
     rolling_d = 0.0
     joint_d = 0.0
     if damped:
         acc = 0.0
-        for i in range(ws.shape[0]):
+        for i in range(m):
             acc += rolling[i] * (ws[i] * ws[i])
         rolling_d = dt * acc
         acc = 0.0
-        for k in range(joint.shape[0]):
+        for k in range(nj):
             jr = vp[3 + k] - vp[2]
             acc += joint[k] * (jr * jr)
         joint_d = dt * acc
