@@ -132,7 +132,8 @@ def specialise(fn: F, name: str, **constants: Any) -> F:
     copy.__doc__ = py.__doc__
     copy.__annotations__ = dict(py.__annotations__)
     copy.__kwdefaults__ = py.__kwdefaults__
-    return jit_bare(copy)  # type: ignore[arg-type]
+    compiled: Any = jit_bare(copy)
+    return compiled
 
 
 def jit_typed(signature: Callable[[Any], Any], *, nrt: bool = True) -> Callable[[F], F]:

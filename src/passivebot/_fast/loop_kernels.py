@@ -43,7 +43,7 @@ from passivebot._fast import jit_bare, jit_inline, specialise, view2d
 from passivebot._fast.plant_kernels import kinetic_energy
 
 __all__ = ["DONE", "FALLBACK", "PLANT_STEP", "RUNNING", "S_SIZE", "closed_loop", "closed_loop_2x3", "integrate",
-           "loop_for", "loop_buffers", "workspace"]
+           "loop_buffers", "loop_for", "workspace"]
 
 #: Return codes of :func:`closed_loop`.
 RUNNING, DONE, FALLBACK, PLANT_STEP = 0, 1, 2, 3

@@ -128,7 +128,7 @@ def step_matrices_into(
     if n == 0:
         n, kw = attachments.shape[0], wheel_jacobians.shape[1]
     N = n + 3
-    theta, thd = q[2], v[2]
+    thd = v[2]
     c = scratch[:N]
     b = view2d(scratch, N, 3 * n, 3)  # the blocks b_k (3, 3) stacked: b_k[r, j] = b[3 k + r, j]
     Bk = view2d(scratch, N + 9 * n, 3, 4)
