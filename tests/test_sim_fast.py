@@ -375,8 +375,8 @@ def test_the_loop_and_what_it_calls_each_step_count_no_references() -> None:
     from passivebot._fast import plant_kernels as pk
 
     per_step = [lk.closed_loop, lk.closed_loop_2x3, lk.integrate, lk._record, lk._control_step, lk._path_errors,
-                lk._pusher, lk._quantise, lk._wrap_angle, bk.velocity_step_counted, ak.arrow_velocity_step, pk.kinetic_energy,
-                ck._nearest_near, ck._nearest_global, ck._path_at, ck.pairwise_sum]
+                lk._pusher, lk._quantise, lk._wrap_angle, bk.velocity_step_counted, ak.arrow_velocity_step,
+                pk.kinetic_energy, ck._nearest_near, ck._nearest_global, ck._path_at, ck.pairwise_sum]
     counted = [f.py_func.__name__ for f in per_step if f.targetoptions.get("_nrt", True)]
     assert counted == []
 
