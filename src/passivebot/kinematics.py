@@ -291,7 +291,8 @@ class OmniRobot:
         return p
 
     @cached_property
-    def _body_from_wheels(self) -> FloatArray:
+    def body_from_wheels(self) -> FloatArray:
+        """``J_w^+``, shape (3, k): body velocity from wheel speeds (read-only, computed once a robot)."""
         pinv = np.asarray(np.linalg.pinv(self.wheel_jacobian), dtype=float)
         pinv.setflags(write=False)
         return pinv
@@ -308,7 +309,7 @@ class OmniRobot:
         (what odometry uses when the wheel readings disagree).
         """
         w = np.asarray(wheel_speeds, dtype=float)
-        return np.asarray(w @ self._body_from_wheels.T)
+        return np.asarray(w @ self.body_from_wheels.T)
 
     def wrench(self, torques: ArrayLike) -> FloatArray:
         """Braking wrench ``(F_x, F_y, N) = J_w^T tau`` on the robot, body frame (eq. 2).

@@ -150,7 +150,7 @@ class FastStep:
         C[ck.C_N], C[ck.C_INDEX], C[ck.C_MODE], C[ck.C_VEPS] = n, k, mode, plan.v_eps
         C[ck.C_KP : ck.C_KP + 4] = plan.kp.ravel()
         C[ck.C_KD : ck.C_KD + 4] = plan.kd.ravel()
-        C[ck.C_PINV : ck.C_PINV + 9] = ctrl.robot._body_from_wheels.ravel()
+        C[ck.C_PINV : ck.C_PINV + 9] = ctrl.robot.body_from_wheels.ravel()
         limit = plan.speed_limit
         if limit is not None:
             C[ck.C_LIMIT], C[ck.C_LIMIT_SPEED] = 1.0, limit.speed

@@ -42,10 +42,9 @@ class OdometryModel:
     def __init__(self, params: PlantParams) -> None:
         self.sensors: SensorParams = params.sensors
         scale = 1.0 + self.sensors.odometry_radius_error
-        # Assumed radius r (1 + e) divides J_w by (1 + e), so J_w^+ is multiplied by it.
-        self.body_from_wheels = np.stack(
-            [scale * np.linalg.pinv(r.robot.wheel_jacobian) for r in params.robots]
-        )  # (n, 3, k)
+        # Assumed radius r (1 + e) divides J_w by (1 + e), so J_w^+ is multiplied by it. The
+        # robots' own J_w^+ (computed once per robot: the scenario shares one per layout).
+        self.body_from_wheels = np.stack([scale * r.robot.body_from_wheels for r in params.robots])  # (n, 3, k)
 
     def update(
         self,
