@@ -202,6 +202,16 @@ def test_box_qp_follows_daqps_path() -> None:
             assert np.array_equal(side, np.sign(info["lam"]).astype(np.int64))
             assert iters == info["iterations"]
             checked += 1
+        # box_qp_6 (the same source compiled for m = 6): the same path and bits, cold and warm
+        # (from the partition found, and from one with a wheel moved to the other side).
+        for warm, guess in ((False, side), (True, side), (True, np.roll(side, 1))):
+            x6, side6 = np.zeros(6), guess.copy()
+            x1, side1 = np.zeros(6), guess.copy()
+            got = bk.box_qp_6(H, g, b, 6, bq.REGULARISATION, x6, side6, np.empty(200), np.empty(12, dtype=np.int64),
+                              warm)
+            want = bk.box_qp(H, g, b, 6, bq.REGULARISATION, x1, side1, np.empty(200), np.empty(12, dtype=np.int64),
+                             warm)
+            assert got == want and x6.tobytes() == x1.tobytes() and np.array_equal(side6, side1)
         s = plant.step(s, cmd, f)
     assert checked == 200
 

@@ -65,7 +65,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from passivebot._fast import jit_bare, jit_inline, jit_typed, view2d
+from passivebot._fast import jit_bare, jit_inline, jit_typed, specialise, view2d
 from passivebot._fast.plant_kernels import step_energies, step_matrices_into
 
 __all__ = [
@@ -74,6 +74,7 @@ __all__ = [
     "NO_GUESS",
     "OK",
     "box_qp",
+    "box_qp_6",
     "cholesky",
     "cholesky_solve",
     "cholesky_solve_columns",
@@ -109,6 +110,12 @@ DIAGONAL_TOL = 1e-12
 NO_GUESS = 2
 #: Partitions tried after a rejected guess before daqp's path from scratch (:func:`box_qp`).
 REPAIRS = 4
+#: The QP size :func:`box_qp` is compiled for (0: its ``m`` argument); :data:`box_qp_6` is the
+#: same source compiled with 6 (:func:`passivebot._fast.specialise`), the QP of two robots of
+#: three wheels with every brake applied (64 % of the paper run's steps): its loops over the
+#: wheels have constant trip counts, which LLVM unrolls. The same operations, so the same
+#: bits; the paper run took 0.971 of the time (median of 200 interleaved calls).
+FIXED_M = 0
 
 
 @jit_bare
@@ -305,6 +312,8 @@ def box_qp(
         0 if the guess was kept, 1 to :data:`REPAIRS` if a repair of it was (the number of
         repairs); else daqp's iteration count for the same path (its ``info["iterations"]``).
     """
+    if FIXED_M != 0:  # box_qp_6: the size is a compile-time constant
+        m = FIXED_M
     Hr = view2d(work, 0, m, m)
     L = view2d(work, m * m, m, m)
     K = view2d(work, 2 * m * m, m, m)
@@ -461,6 +470,10 @@ def box_qp(
             best = fval
             cycles = 0
     return FALLBACK, ITER_LIMIT
+
+
+#: :func:`box_qp` compiled for six wheels (:data:`FIXED_M`).
+box_qp_6 = specialise(box_qp, "box_qp_6", FIXED_M=6)
 
 
 @jit_bare
@@ -719,7 +732,10 @@ def velocity_step_counted(
         if warm:
             for a in range(ma):
                 side[a] = guess[on[a]]
-        status, iterations = box_qp(H, f, bnd, ma, REGULARISATION, x, side, scratch, iscratch, warm)
+        if ma == 6:  # the same QP, compiled for its size (FIXED_M)
+            status, iterations = box_qp_6(H, f, bnd, ma, REGULARISATION, x, side, scratch, iscratch, warm)
+        else:
+            status, iterations = box_qp(H, f, bnd, ma, REGULARISATION, x, side, scratch, iscratch, warm)
         if status != OK:
             _forget(guess)
             return FALLBACK, iterations
