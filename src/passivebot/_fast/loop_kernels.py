@@ -71,8 +71,8 @@ ARROW_MIN_ROBOTS = 6
 #: loop over robots, wheels and coordinates of the loop and of the kernels inlined into it
 #: has a constant trip count, which LLVM unrolls, and the arrays' offsets and strides fold
 #: into constants. The operations and their order are those of the general loop (the same
-#: bits). Measured on the paper run (two robots of three wheels): 0.80 of the general loop's
-#: time (median of 200 interleaved calls, quartiles 0.775 and 0.854).
+#: bits). Measured on the paper run (two robots of three wheels): 0.777 of the general loop's
+#: time (median of 200 interleaved calls, quartiles 0.757 and 0.794).
 FIXED_N, FIXED_K = 0, 0
 
 
