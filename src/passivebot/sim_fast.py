@@ -1,7 +1,8 @@
 """The compiled closed loop of :func:`passivebot.sim.simulate` (numba, the ``fast`` extra).
 
 :func:`run_compiled` runs a whole :class:`~passivebot.sim.Simulation` in
-:func:`passivebot._fast.loop_kernels.closed_loop` and leaves the simulation done, with its
+:func:`passivebot._fast.loop_kernels.closed_loop` (for two robots of three wheels its copy
+compiled for those counts, ``closed_loop_2x3``) and leaves the simulation done, with its
 recorder filled, so that :meth:`Simulation.finish <passivebot.sim.Simulation.finish>` builds
 the same :class:`~passivebot.result.Result` as the Python loop. The robots still run apart:
 each has its own compiled control step with its own constants and state, fed only its own

@@ -69,6 +69,7 @@ from passivebot._fast import jit_bare, jit_inline, jit_typed, specialise, view2d
 from passivebot._fast.plant_kernels import step_energies, step_matrices_into
 
 __all__ = [
+    "BOX_QP_6_SIZE",
     "FALLBACK",
     "NOT_POSITIVE_DEFINITE",
     "NO_GUESS",
@@ -116,6 +117,8 @@ REPAIRS = 4
 #: wheels have constant trip counts, which LLVM unrolls. The same operations, so the same
 #: bits; the paper run took 0.971 of the time (median of 200 interleaved calls).
 FIXED_M = 0
+#: The size :data:`box_qp_6` is compiled for (used when the QP has exactly this many entries).
+BOX_QP_6_SIZE = 6
 
 
 @jit_bare
@@ -473,7 +476,7 @@ def box_qp(
 
 
 #: :func:`box_qp` compiled for six wheels (:data:`FIXED_M`).
-box_qp_6 = specialise(box_qp, "box_qp_6", FIXED_M=6)
+box_qp_6 = specialise(box_qp, "box_qp_6", FIXED_M=BOX_QP_6_SIZE)
 
 
 @jit_bare
@@ -732,7 +735,7 @@ def velocity_step_counted(
         if warm:
             for a in range(ma):
                 side[a] = guess[on[a]]
-        if ma == 6:  # the same QP, compiled for its size (FIXED_M)
+        if ma == BOX_QP_6_SIZE:  # the same QP, compiled for its size (FIXED_M)
             status, iterations = box_qp_6(H, f, bnd, ma, REGULARISATION, x, side, scratch, iscratch, warm)
         else:
             status, iterations = box_qp(H, f, bnd, ma, REGULARISATION, x, side, scratch, iscratch, warm)

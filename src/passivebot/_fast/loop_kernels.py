@@ -57,10 +57,12 @@ S_SIZE = 8
 _control_step = jit_bare(ck.control_step.py_func)  # type: ignore[attr-defined]
 
 #: From this many robots on, the loop's velocity step is the O(n) arrow form
-#: (:mod:`passivebot._fast.arrow_kernels`). Below, the dense kernel: it is the reference's
-#: arithmetic in the reference's order, so the compiled loop follows the Python loop even
-#: where a run hangs on rounding (a held wheel's ~1e-18 speed on an encoder count's edge);
-#: the arrow kernel agrees with it to 1e-12 on every step but not bit for bit. Measured in
+#: (:mod:`passivebot._fast.arrow_kernels`). Below, the dense kernel: the Python loop's plant
+#: step is that same kernel (:func:`passivebot.plant.stepper.velocity_step`, compiled), so the
+#: compiled loop follows the Python loop even where a run hangs on rounding (a held wheel's
+#: ~1e-18 speed on an encoder count's edge); the arrow kernel agrees with it to 1e-12 on every
+#: step but not bit for bit (nor is the dense kernel bit-equal to LAPACK and daqp: it agrees
+#: with them to rounding). Measured in
 #: the loop (after the dense step's bit-exact speed-ups), a closed-loop step at n = 4 costs
 #: 3.3 us dense and 2.5 us arrow; at n = 8, 7.1 us dense and 4.2 us arrow.
 ARROW_MIN_ROBOTS = 6
