@@ -288,6 +288,25 @@ def test_pairwise_sum_is_numpys_order() -> None:
         assert pairwise_sum.py_func(a.tolist(), 0, n) == float(np.sum(a))
 
 
+def test_the_arc_remainder_is_pythons_bit_for_bit() -> None:
+    # _mod_two_pi skips numba's divmod helper inside (-2 pi, 2 pi); it must still be x % 2 pi
+    # exactly, signed zeros and the edges of its fast range included, compiled and interpreted.
+    from passivebot._fast import control_kernels as ck
+
+    two_pi = 2.0 * math.pi
+    edges = [0.0, -0.0, 5e-324, -5e-324, 1e-300, -1e-300, math.pi, -math.pi, two_pi, -two_pi,
+             math.nextafter(two_pi, 0.0), -math.nextafter(two_pi, 0.0), math.nextafter(two_pi, 10.0),
+             -math.nextafter(two_pi, 10.0), 1e-17, -1e-17, 3 * two_pi, -3.5 * two_pi, math.inf, -math.inf]
+    rng = np.random.default_rng(3)
+    values = edges + list(rng.uniform(-20.0, 20.0, 2000)) + list(rng.normal(0.0, 1e-12, 200))
+    for x in values:
+        want = x % two_pi
+        for got in (ck._mod_two_pi(x), ck._mod_two_pi.py_func(x)):
+            assert (math.isnan(got) and math.isnan(want)) or (got == want and math.copysign(1.0, got) == math.copysign(
+                1.0, want)), (x, got, want)
+    assert math.isnan(ck._mod_two_pi(math.nan))
+
+
 def test_the_packed_polygons_are_the_feasible_polygons() -> None:
     # Ours projects on the robot's packed polygons (the allocation table) in the fast path and
     # on feasible_force_polygon in the reference: the same vertices, pattern by pattern.

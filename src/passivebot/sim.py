@@ -167,7 +167,10 @@ class Simulation:
         zero2 = np.zeros(2)
         self._outputs: list[ControlOutput] = [ControlOutput(np.zeros(k), zero2, zero2, zero2, False) for _ in range(n)]
         self._s_hint: float | None = None
-        self._s_now, self._dist, self._lateral = path_errors(self.path, self.state.q[:2], None)
+        # The path errors of the current state. Step 0 is a control step and advance() refuses
+        # to run before its observations(), which computes them (with no hint: the global
+        # search), so nothing reads these NaNs; computing them here too cost 0.3 ms a run.
+        self._s_now, self._dist, self._lateral = math.nan, math.nan, math.nan
         self.completed = False
         self.finish_time: float | None = None
         #: Index of the current plant step (0 .. n_steps).

@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from passivebot._fast import jit_bare, jit_typed
+from passivebot._fast import jit_bare, jit_inline, jit_typed
 from passivebot._fast.alloc_kernels import FACE_SIZE, FACES, project_one
 
 __all__ = ["control_step", "pairwise_sum"]
@@ -137,6 +137,22 @@ def _bisect_left(a: Any, x: float, lo: int, hi: int) -> int:
     return lo
 
 
+@jit_inline
+def _mod_two_pi(x: float) -> float:
+    """Python's ``x % TWO_PI`` bit for bit, without numba's call to its ``divmod`` helper.
+
+    That helper (``numba_fmod``, which also forms the quotient) was 1.6 % of the paper run. For
+    ``|x| < 2 pi`` C's ``fmod`` is ``x`` itself (it is exact), so Python's remainder is ``x`` when
+    positive and ``x + 2 pi`` (its sign fix-up) when negative; zeros (+0.0 as Python gives) and
+    everything else, NaN included, go to ``%``.
+    """
+    if 0.0 < x < TWO_PI:
+        return x
+    if -TWO_PI < x < 0.0:
+        return x + TWO_PI
+    return x % TWO_PI
+
+
 @jit_bare
 def _arc_d2(P: Any, b: int, px: float, py: float, s: float) -> float:
     phi = P[b + 5] + P[b + 4] * s / P[b + 3]
@@ -153,7 +169,7 @@ def _seg_nearest(P: Any, b: int, px: float, py: float, lo: float, hi: float) -> 
         dx, dy = px - (ax + s * tx), py - (ay + s * ty)
         return s, dx * dx + dy * dy
     r, sign, a0 = P[b + 3], P[b + 4], P[b + 5]
-    s_star = r * ((sign * (math.atan2(py - P[b + 2], px - P[b + 1]) - a0)) % TWO_PI)
+    s_star = r * _mod_two_pi(sign * (math.atan2(py - P[b + 2], px - P[b + 1]) - a0))
     if lo <= s_star <= hi:
         return s_star, _arc_d2(P, b, px, py, s_star)
     d_lo, d_hi = _arc_d2(P, b, px, py, lo), _arc_d2(P, b, px, py, hi)
@@ -191,7 +207,7 @@ def _seg_nearest_global(P: Any, b: int, px: float, py: float, lo: float, hi: flo
         dx, dy = ax + s * tx - px, ay + s * ty - py
         return s, dx * dx + dy * dy
     r, sign, a0 = P[b + 3], P[b + 4], P[b + 5]
-    s_star = r * ((sign * (math.atan2(py - P[b + 2], px - P[b + 1]) - a0)) % TWO_PI)
+    s_star = r * _mod_two_pi(sign * (math.atan2(py - P[b + 2], px - P[b + 1]) - a0))
     d_lo, d_hi = _arc_d2(P, b, px, py, lo), _arc_d2(P, b, px, py, hi)
     s = s_star if s_star >= lo and s_star <= hi else (hi if d_hi < d_lo else lo)
     return s, _arc_d2(P, b, px, py, s)
