@@ -403,3 +403,15 @@ def test_orientation_profiles() -> None:
 def test_bad_arguments_raise_exact_messages(make, message: str) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(ValueError, match="^" + re.escape(message) + "$"):
         make()
+
+
+@pytest.mark.parametrize("name", sorted(all_paths()))
+def test_sample_points_are_the_points_at_evenly_spaced_lengths_and_a_fresh_copy(name: str) -> None:
+    path = all_paths()[name]
+    for n in (2, 200, 377, *range(3, 13)):  # more sizes than are kept
+        want = np.asarray(path.point(np.linspace(0.0, path.length, n)), dtype=float)
+        first = path.sample_points(n)
+        assert first.tobytes() == want.tobytes()
+        first[:] = 99.0  # the caller's own array: the next call is not changed
+        again = path.sample_points(n)
+        assert again.tobytes() == want.tobytes() and again is not first

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from passivebot.result import _BLOCK, _force_sum, _per_sample, _total_force
+from passivebot.result import _BLOCK, _all_rows, _force_sum, _norm2, _per_sample, _total_force
 from passivebot.sim import _Column
 
 
@@ -35,11 +35,16 @@ def test_column_keeps_the_sample_dtype_and_an_empty_one_is_like_asarray() -> Non
 
 def test_block_wise_sample_figures_are_bit_identical() -> None:
     rng = np.random.default_rng(1)
-    for n in (1, 2, 16):
+    for n in (1, 2, 3, 7, 8, 9, 16):  # the column forms (one, two robots) and numpy's own
         a = rng.normal(size=(2 * _BLOCK + 3, n, 2)) * rng.choice([0.0, 1e-8, 1.0, 1e8], size=(2 * _BLOCK + 3, n, 2))
         a[rng.random(a.shape) < 0.1] = -0.0
         assert _per_sample(_force_sum, a).tobytes() == np.linalg.norm(a, axis=-1).sum(axis=-1).tobytes()
         assert _per_sample(_total_force, a).tobytes() == np.linalg.norm(a.sum(axis=-2), axis=-1).tobytes()
+        assert _norm2(a[:, 0]).tobytes() == np.linalg.norm(a[:, 0], axis=-1).tobytes()
+        flags = rng.random((50, n)) < 0.9
+        assert np.array_equal(_all_rows(flags), np.all(flags, axis=-1))
+    three = rng.normal(size=(5, 3))
+    assert _norm2(three).tobytes() == np.linalg.norm(three, axis=-1).tobytes()
 
 
 def test_sweep_hands_out_the_longest_cases_first_and_keeps_ties_in_order() -> None:

@@ -478,3 +478,29 @@ def test_equal_layouts_share_one_robot_and_a_signed_zero_does_not() -> None:
     sc = load_scenario("paper")
     plants = [build_plant_params(sc) for _ in range(2)]
     assert plants[0].robots[0].robot is plants[1].robots[1].robot  # the paper's two robots are alike
+
+
+def test_equal_path_shapes_share_one_path_and_a_signed_zero_does_not() -> None:
+    """build_path builds one path per shape (paths are immutable and keep their search grid):
+    equal shape values give the same path, whatever the heading offset (the plan's); a
+    signed zero or another value gives its own, equal to the builder's fresh result."""
+    from passivebot import path as pth
+    from passivebot.scenario import build_path
+
+    paper = load_scenario("paper")
+    assert build_path(paper) is build_path(load_scenario("paper"))
+    assert build_path(paper) is build_path(paper.with_overrides({"path.orientation_offset_deg": 30.0}))
+    fresh = pth.paper_path()
+    s = np.linspace(0.0, fresh.length, 57)
+    assert np.array_equal(build_path(paper).point(s), fresh.point(s))
+    line = {"path": {"kind": "line", "length": 2.0, "heading_deg": 0.0}}
+    a, b = build_path(paper.with_overrides(line)), build_path(paper.with_overrides(line))
+    c = build_path(paper.with_overrides({"path": {"kind": "line", "length": 2.0, "heading_deg": -0.0}}))
+    d = build_path(paper.with_overrides({"path": {"kind": "line", "length": 2.5, "heading_deg": 0.0}}))
+    assert a is b and a is not c and a is not d and d.length == 2.5
+    loop = {"path": {"kind": "loop", "width": 60.0, "height": 40.0}}
+    assert build_path(paper.with_overrides(loop)) is build_path(paper.with_overrides(loop))
+    pts = {"path": {"kind": "waypoints", "points": [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]], "corner_radius": 0.2}}
+    w = build_path(paper.with_overrides(pts))
+    assert w is build_path(paper.with_overrides(pts)) and w.closed is False
+    assert np.array_equal(w.point(s), pth.from_waypoints([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]], 0.2).point(s))

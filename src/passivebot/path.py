@@ -259,6 +259,22 @@ class Path(ABC):
         inside, _, shape = self._wrap(s)
         return self._curvature(inside).reshape(shape)
 
+    def sample_points(self, n: int) -> FloatArray:
+        """``point(np.linspace(0, length, n))``: ``n`` points evenly spaced in arc length.
+
+        Paths are immutable, so the points are computed once per ``n`` (a result stores them
+        with every run, 0.2 ms of a paper run); each call returns a fresh, writable copy.
+        """
+        cache: dict[int, FloatArray] | None = getattr(self, "_samples_cache", None)
+        if cache is None:
+            cache = self._samples_cache = {}
+        pts = cache.get(n)
+        if pts is None:
+            pts = np.asarray(self.point(np.linspace(0.0, self.length, n)), dtype=float)
+            if len(cache) < 8:  # a few sizes; any other is computed afresh each time
+                cache[n] = pts
+        return pts.copy()
+
     @property
     def start(self) -> FloatArray:
         """First point, shape (2,)."""

@@ -537,7 +537,7 @@ def compute_metrics(
         b = bf  # |sum_k brake_force_k| per sample, all robots together
         peak_decel = block_max(lambda i, j: _total_force(b[i:j]), b.shape[0]) / float(moving_mass) if b.size else 0.0
     cf = np.asarray(control_feasible, dtype=bool)
-    infeasible = float(np.mean(~np.all(cf, axis=-1))) if cf.shape[0] > 0 else 0.0
+    infeasible = float(np.mean(~_all_rows(cf))) if cf.shape[0] > 0 else 0.0
 
     max_e = float(np.max(e))
     rms_e = float(np.sqrt(np.mean(np.square(e, out=buf))))  # e**2
@@ -545,7 +545,7 @@ def compute_metrics(
     eo = fill(lambda i, j: np.degrees(np.abs(oe[i:j])))
     max_eo = float(np.max(eo))
     rms_eo = float(np.sqrt(np.mean(np.square(eo, out=buf))))
-    fh = fill(lambda i, j: np.linalg.norm(hf[i:j], axis=-1))
+    fh = fill(lambda i, j: _norm2(hf[i:j]))
     mean_fh, peak_fh = float(np.mean(fh)), float(np.max(fh))
     if fa is not None:
         a = fa
@@ -595,9 +595,46 @@ def _per_sample(fn: Callable[[FloatArray], FloatArray], a: FloatArray) -> FloatA
     return out
 
 
+# numpy reduces along an axis of two or a few entries about ten times slower than it adds two
+# columns (a call of its inner loop per sample: 0.45 of the paper run's 0.67 ms of metrics).
+# The column forms below are its very sums: ``norm`` over a last axis of two is ``sqrt(x0 x0 +
+# x1 x1)``, and a sum over one or two robots is ``a0`` or ``a0 + a1`` (a reduction starting at
+# 0 differs only in the sign of a zero, which the norm squares away); more robots keep numpy's
+# own (pairwise) order. ``tests/test_recorder.py`` compares the bytes.
+
+
+def _norm2(f: FloatArray) -> FloatArray:
+    """``np.linalg.norm(f, axis=-1)``, bit for bit (any other last axis: numpy's)."""
+    if f.shape[-1] != 2:
+        return np.asarray(np.linalg.norm(f, axis=-1))
+    x, y = f[..., 0], f[..., 1]
+    return np.sqrt(x * x + y * y)
+
+
 def _force_sum(f: FloatArray) -> FloatArray:
-    return np.asarray(np.linalg.norm(f, axis=-1).sum(axis=-1))
+    """``np.linalg.norm(f, axis=-1).sum(axis=-1)`` of (T, n, 2) forces, bit for bit."""
+    norms = _norm2(f)
+    if f.shape[-2] == 1:
+        return np.asarray(norms[..., 0])
+    if f.shape[-2] == 2:
+        return np.asarray(norms[..., 0] + norms[..., 1])
+    return np.asarray(norms.sum(axis=-1))
 
 
 def _total_force(f: FloatArray) -> FloatArray:
-    return np.asarray(np.linalg.norm(f.sum(axis=-2), axis=-1))  # all robots together
+    """``np.linalg.norm(f.sum(axis=-2), axis=-1)``: all robots together, bit for bit."""
+    if f.shape[-2] == 1:
+        return _norm2(f[..., 0, :])
+    if f.shape[-2] == 2:
+        return _norm2(f[..., 0, :] + f[..., 1, :])
+    return _norm2(f.sum(axis=-2))
+
+
+def _all_rows(flags: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """``np.all(flags, axis=-1)`` of a (C, n) array, column by column (exact: logic)."""
+    if flags.ndim != 2 or flags.shape[1] == 0:
+        return np.asarray(np.all(flags, axis=-1))
+    out = flags[:, 0].copy()
+    for j in range(1, flags.shape[1]):
+        out &= flags[:, j]
+    return out

@@ -462,6 +462,8 @@ def _exact(value: Any) -> Any:
     """A cache key that tells apart what ``==`` does not: ``1`` and ``1.0``, ``0.0`` and ``-0.0``."""
     if isinstance(value, tuple):
         return tuple(_exact(v) for v in value)
+    if value is None or isinstance(value, str):
+        return value
     return type(value).__name__, float(value).hex()
 
 
@@ -930,9 +932,27 @@ def build_path(scenario: Scenario) -> Path:
     -------
     passivebot.path.Path
     """
+    spec = scenario.path
+    # The path is what its spec's shape fields make (the heading offset is the plan's), so
+    # equal shapes share one path: a path is immutable and keeps its search grid, and a
+    # sweep's worker runs case after case on the same path (0.2 ms a paper run).
+    key = tuple((k, _exact(v)) for k, v in spec if k != "orientation_offset_deg")
+    path = _PATHS.get(key)
+    if path is None:
+        if len(_PATHS) >= _PATHS_KEPT:
+            del _PATHS[next(iter(_PATHS))]  # the oldest
+        path = _PATHS[key] = _new_path(spec)
+    return path
+
+
+#: build_path's paths by shape (kind and shape values, exactly), at most :data:`_PATHS_KEPT`.
+_PATHS: dict[Any, Path] = {}
+_PATHS_KEPT = 64
+
+
+def _new_path(spec: PathSpec) -> Path:
     from passivebot import path as pth
 
-    spec = scenario.path
     if isinstance(spec, PaperPathSpec):
         return pth.paper_path()
     if isinstance(spec, SlalomPathSpec):

@@ -343,7 +343,7 @@ class Simulation:
         cf = self._control_feasible.array().astype(bool, copy=False).reshape(-1, n)
         length = self.path.length
         n_points = max(200, math.ceil(length / _PATH_SAMPLE_SPACING) + 1)
-        path_points = np.asarray(self.path.point(np.linspace(0.0, length, n_points)), dtype=float)
+        path_points = self.path.sample_points(n_points)
         metrics = compute_metrics(
             t=arrays["t"],
             position_error=arrays["position_error"],

@@ -163,12 +163,22 @@ def entry_point(fn: F) -> F:
     array); a caller that has already checked them (dtype and number of dimensions exactly
     those of the signature, arrays not subclasses) can skip that. The wrapper still unboxes
     each array with its own shape and strides, so any layout is read correctly. Without numba,
-    or should numba's internals differ, ``fn`` itself.
+    or should numba's internals differ, ``fn`` itself. Looked up once per kernel (numba's
+    lookup hashes the signature's types: 80 us, a third of a paper run's set-up of its robots).
     """
+    entry = _ENTRY_POINTS.get(id(fn))
+    if entry is not None and entry[0] is fn:
+        return entry[1]  # type: ignore[no-any-return]
     try:
-        return fn.overloads[fn.signatures[0]].entry_point  # type: ignore[attr-defined]
+        found = fn.overloads[fn.signatures[0]].entry_point  # type: ignore[attr-defined]
     except (AttributeError, IndexError, KeyError, TypeError):
         return fn
+    _ENTRY_POINTS[id(fn)] = (fn, found)
+    return found  # type: ignore[no-any-return]
+
+
+#: entry_point's answers: id of the kernel -> (the kernel, kept alive so the id stays its own; its entry point).
+_ENTRY_POINTS: dict[int, tuple[Any, Any]] = {}
 
 
 

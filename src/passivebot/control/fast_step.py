@@ -62,8 +62,19 @@ def _piece(seg: Path) -> list[float] | None:
 def pack_path(path: Path) -> tuple[FloatArray, FloatArray] | None:
     """``(table, grid)`` of a line, an arc or a composite of lines and arcs; None for any other path.
 
-    The layout is that of :mod:`passivebot._fast.control_kernels`.
+    The layout is that of :mod:`passivebot._fast.control_kernels`. Paths are immutable and
+    the two arrays read-only, so they are packed once per path (every robot of every run on
+    it shares them).
     """
+    packed: tuple[FloatArray, FloatArray] | None = getattr(path, "_fast_pack", None)
+    if packed is None:
+        packed = _pack_path(path)
+        if packed is not None:
+            path._fast_pack = packed  # type: ignore[attr-defined]
+    return packed
+
+
+def _pack_path(path: Path) -> tuple[FloatArray, FloatArray] | None:
     if type(path) is CompositePath:
         segs: tuple[Path, ...] = path.segments
         offsets, shifts, composite = list(path._offsets_list), [float(x) for x in path._shift], 1.0
