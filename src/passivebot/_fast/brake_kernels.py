@@ -717,16 +717,32 @@ def velocity_step_counted(
         # c >= a and mirrored: H is symmetric, and its two triangles differ by rounding only
         # (the reference averages them: 0.5 (H + H^T); one triangle is as accurate and does
         # 21 of the 36 products at n = 2, with no second pass).
-        for a in range(ma):
-            ra = on[a]
-            ya = yaw[ra]
-            for c in range(a, ma):
-                rc = on[c]
-                h = (((0.0 + W[ra, 0] * X[0, rc]) + W[ra, 1] * X[1, rc]) + W[ra, 2] * X[2, rc]
-                     + W[ra, ya] * X[ya, rc])
-                H[a, c] = h
-                H[c, a] = h
-            f[a] = wheel_dot(W, ra, ya, out_vfree)
+        if ma == m:
+            # Every brake applied (64 % of the paper run's steps): on[a] is a itself, so the
+            # same sums index W and X directly, robot by robot for the yaw column; a loop
+            # compiled for fixed counts then unrolls them with constant offsets (the loads of
+            # on[] and their negative-index checks were a tenth of the loop's own time).
+            for k in range(n):
+                ya = 3 + k
+                for w in range(kw):
+                    a = k * kw + w
+                    for c in range(a, m):
+                        h = (((0.0 + W[a, 0] * X[0, c]) + W[a, 1] * X[1, c]) + W[a, 2] * X[2, c]
+                             + W[a, ya] * X[ya, c])
+                        H[a, c] = h
+                        H[c, a] = h
+                    f[a] = wheel_dot(W, a, ya, out_vfree)
+        else:
+            for a in range(ma):
+                ra = on[a]
+                ya = yaw[ra]
+                for c in range(a, ma):
+                    rc = on[c]
+                    h = (((0.0 + W[ra, 0] * X[0, rc]) + W[ra, 1] * X[1, rc]) + W[ra, 2] * X[2, rc]
+                         + W[ra, ya] * X[ya, rc])
+                    H[a, c] = h
+                    H[c, a] = h
+                f[a] = wheel_dot(W, ra, ya, out_vfree)
         # The guess, over the applied brakes (a wheel released since is simply left out).
         warm = True
         for r in range(m):
@@ -748,7 +764,7 @@ def velocity_step_counted(
             acc = 0.0
             for a in range(ma):
                 if side[a] != 0:
-                    acc += X[i, on[a]] * (side[a] * bnd[a])
+                    acc += X[i, a if ma == m else on[a]] * (side[a] * bnd[a])  # on[a] = a: as above
             out_v[i] = out_vfree[i] + acc
         for a in range(ma):
             r = on[a]
