@@ -12,6 +12,12 @@ export OPENBLAS_NUM_THREADS := 1
 export OMP_NUM_THREADS := 1
 export MKL_NUM_THREADS := 1
 
+# Byte-compile the sources before a run: Python reads a current .pyc even where
+# PYTHONDONTWRITEBYTECODE keeps it from writing one (as on these machines), and each process
+# then imports passivebot about 0.2 s sooner (the sweep's workers, the CLI, the tests'
+# subprocesses). Current files are skipped; a stale .pyc is ignored (its source mtime differs).
+COMPILE := $(BIN)/python -m compileall -q src
+
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
@@ -25,12 +31,15 @@ $(STAMP_TEST): pyproject.toml | $(BIN)/python
 	touch $@ $(STAMP_CORE)
 
 demo: $(STAMP_CORE)
+	$(COMPILE)
 	$(BIN)/python -m passivebot.demo --out results
 
 test: $(STAMP_TEST)
+	$(COMPILE)
 	$(BIN)/python -m pytest -q -m "not slow"
 
 test-slow: $(STAMP_TEST)
+	$(COMPILE)
 	$(BIN)/python -m pytest -q -m slow
 
 lint: $(STAMP_TEST)
@@ -38,6 +47,7 @@ lint: $(STAMP_TEST)
 	$(BIN)/mypy
 
 bench: $(STAMP_TEST)
+	$(COMPILE)
 	$(BIN)/python -m bench
 
 clean:

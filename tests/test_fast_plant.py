@@ -138,10 +138,17 @@ def _interpreted(monkeypatch: pytest.MonkeyPatch) -> object:
     """``velocity_step_counted`` with every kernel it calls interpreted (their ``py_func``)."""
     from passivebot._fast import plant_kernels as pk
 
+    scopes = []
     for mod in (bk, pk):
         for name, fn in list(vars(mod).items()):
             if hasattr(fn, "py_func") and getattr(fn, "py_func", fn) is not fn:
                 monkeypatch.setattr(bk, name, fn.py_func, raising=False)
+                if fn.py_func.__globals__ is not vars(mod):
+                    scopes.append(fn.py_func.__globals__)  # a specialised copy's own (box_qp_6)
+    for scope in scopes:
+        for name, fn in list(scope.items()):
+            if hasattr(fn, "py_func") and getattr(fn, "py_func", fn) is not fn:
+                monkeypatch.setitem(scope, name, fn.py_func)
     return bk.velocity_step_counted
 
 

@@ -214,7 +214,7 @@ def wheel_dot(W: FloatArray, r: int, y: int, x: FloatArray) -> float:
     return (((0.0 + W[r, 0] * x[0]) + W[r, 1] * x[1]) + W[r, 2] * x[2]) + W[r, y] * x[y]
 
 
-@jit_bare
+@jit_inline
 def _solve_partition(Hr: FloatArray, f: FloatArray, b: FloatArray, m: int, side: Any, x: FloatArray,
                      K: FloatArray, L: FloatArray, rhs: FloatArray, free: Any) -> bool:
     """Stationary point of ``½ x^T Hr x + f^T x`` with ``x_i = side_i b_i`` where ``side_i != 0``.
