@@ -115,7 +115,10 @@ def _clamp(x: float, lo: float, hi: float) -> float:
     return _pymin(_pymax(x, lo), hi)
 
 
-@jit_bare
+# The path search's pieces below (bisection, a piece's nearest point, a cell, the choice among
+# minima) are inlined into their callers: each call passed the path table as about seven
+# values, and the hinted search makes a few dozen of them a control step (0.982 of the paper run).
+@jit_inline
 def _bisect_right(a: Any, x: float, lo: int, hi: int) -> int:
     while lo < hi:
         mid = (lo + hi) // 2
@@ -126,7 +129,7 @@ def _bisect_right(a: Any, x: float, lo: int, hi: int) -> int:
     return lo
 
 
-@jit_bare
+@jit_inline
 def _bisect_left(a: Any, x: float, lo: int, hi: int) -> int:
     while lo < hi:
         mid = (lo + hi) // 2
@@ -153,14 +156,14 @@ def _mod_two_pi(x: float) -> float:
     return x % TWO_PI
 
 
-@jit_bare
+@jit_inline
 def _arc_d2(P: Any, b: int, px: float, py: float, s: float) -> float:
     phi = P[b + 5] + P[b + 4] * s / P[b + 3]
     dx, dy = px - (P[b + 1] + P[b + 3] * math.cos(phi)), py - (P[b + 2] + P[b + 3] * math.sin(phi))
     return dx * dx + dy * dy
 
 
-@jit_bare
+@jit_inline
 def _seg_nearest(P: Any, b: int, px: float, py: float, lo: float, hi: float) -> tuple[float, float]:
     """``Line._nearest_on_scalar`` / ``Arc._nearest_on_scalar`` of the piece at ``P[b]``."""
     if P[b] == 0.0:
@@ -176,7 +179,7 @@ def _seg_nearest(P: Any, b: int, px: float, py: float, lo: float, hi: float) -> 
     return (hi, d_hi) if d_hi < d_lo else (lo, d_lo)
 
 
-@jit_bare
+@jit_inline
 def _path_nearest_on(P: Any, px: float, py: float, lo: float, hi: float) -> tuple[float, float]:
     """``_nearest_on_scalar`` of the whole path (``CompositePath``'s piece search)."""
     nseg = int(P[P_NSEG])
@@ -232,7 +235,7 @@ def _nearest_global(P: Any, px: float, py: float) -> float:
     return 0.0 if P[P_CLOSED] != 0.0 and s >= L else s
 
 
-@jit_bare
+@jit_inline
 def _cell(P: Any, px: float, py: float, c_lo: float, c_hi: float) -> tuple[float, float]:
     """One cell of :func:`_nearest_near`: its nearest arc length (unwrapped) and squared distance."""
     L = P[P_LENGTH]
@@ -241,7 +244,7 @@ def _cell(P: Any, px: float, py: float, c_lo: float, c_hi: float) -> tuple[float
     return s + lap, d
 
 
-@jit_bare
+@jit_inline
 def _consider(is_min: bool, found: bool, best_k: float, best_d: float, best_s: float, s: float, d: float,
               hint: float) -> tuple[bool, float, float, float]:
     """The reference's choice among local minima: nearest to the hint (to 1e-12), then nearer to p."""
@@ -306,7 +309,7 @@ def _nearest_near(P: Any, grid: Any, px: float, py: float, hint: float, w: float
     return best_s if found else any_s  # no local minimum cannot happen for a continuous distance
 
 
-@jit_bare
+@jit_inline
 def _round12(x: float) -> float:
     """``np.round(x, 12)`` (Python's ``round(x * 1e12) / 1e12``, both half to even)."""
     y = x * 1e12
