@@ -267,7 +267,8 @@ class Path(ABC):
         """
         cache: dict[int, FloatArray] | None = getattr(self, "_samples_cache", None)
         if cache is None:
-            cache = self._samples_cache = {}
+            cache = {}
+            self._samples_cache = cache
         pts = cache.get(n)
         if pts is None:
             pts = np.asarray(self.point(np.linspace(0.0, self.length, n)), dtype=float)

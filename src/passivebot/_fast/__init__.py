@@ -168,13 +168,13 @@ def entry_point(fn: F) -> F:
     """
     entry = _ENTRY_POINTS.get(id(fn))
     if entry is not None and entry[0] is fn:
-        return entry[1]  # type: ignore[no-any-return]
+        return entry[1]
     try:
         found = fn.overloads[fn.signatures[0]].entry_point  # type: ignore[attr-defined]
     except (AttributeError, IndexError, KeyError, TypeError):
         return fn
     _ENTRY_POINTS[id(fn)] = (fn, found)
-    return found  # type: ignore[no-any-return]
+    return found
 
 
 #: entry_point's answers: id of the kernel -> (the kernel, kept alive so the id stays its own; its entry point).
