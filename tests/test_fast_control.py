@@ -342,3 +342,18 @@ def test_a_stepped_controller_pickles_and_keeps_its_last_estimate() -> None:
     a, b = clone.step(record[6][0]), c.step(record[6][0])
     for key in OUTPUTS:
         assert getattr(a, key).tobytes() == getattr(b, key).tobytes()
+
+
+def test_a_path_is_packed_once_and_its_tables_are_read_only() -> None:
+    # Every robot of every run on one path shares its packed table: the same arrays, read-only,
+    # equal to a fresh pack; another path (even an equal one) gets its own.
+    from passivebot.control.fast_step import _pack_path, pack_path
+
+    path = P.paper_path()
+    first, again, fresh = pack_path(path), pack_path(path), _pack_path(path)
+    assert first is not None and again is not None and fresh is not None
+    assert first[0] is again[0] and first[1] is again[1]
+    assert all(a.tobytes() == b.tobytes() and not a.flags.writeable for a, b in zip(first, fresh, strict=True))
+    other = pack_path(P.paper_path())
+    assert other is not None and other[0] is not first[0]
+    assert pack_path(P.Spline([[0.0, 0.0], [1.0, 1.0], [2.0, 0.0]])) is None

@@ -21,6 +21,7 @@ search.
 from __future__ import annotations
 
 import math
+import weakref
 from typing import TYPE_CHECKING, cast
 
 import numpy as np
@@ -66,12 +67,16 @@ def pack_path(path: Path) -> tuple[FloatArray, FloatArray] | None:
     the two arrays read-only, so they are packed once per path (every robot of every run on
     it shares them).
     """
-    packed: tuple[FloatArray, FloatArray] | None = getattr(path, "_fast_pack", None)
+    packed = _PACKED.get(path)
     if packed is None:
         packed = _pack_path(path)
         if packed is not None:
-            path._fast_pack = packed  # type: ignore[attr-defined]
+            _PACKED[path] = packed
     return packed
+
+
+#: pack_path's tables by path (weakly: a path no longer used takes its table with it).
+_PACKED: weakref.WeakKeyDictionary[Path, tuple[FloatArray, FloatArray]] = weakref.WeakKeyDictionary()
 
 
 def _pack_path(path: Path) -> tuple[FloatArray, FloatArray] | None:
