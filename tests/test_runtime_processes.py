@@ -51,6 +51,22 @@ def gone(pid: int) -> bool:
         return True
 
 
+def popen_as_from_a_terminal(args: list[str], **kwargs: Any) -> subprocess.Popen[bytes]:
+    """``Popen`` with SIGINT at its default disposition in the child, as a terminal's Ctrl-C finds it.
+
+    A shell's background job without job control (``bash -c 'make test &'``) starts with SIGINT
+    ignored, every process under it inherits that, and Python then leaves SIGINT ignored (it
+    raises ``KeyboardInterrupt`` only where the parent left SIGINT at its default): a supervisor
+    started so ignores the test's Ctrl-C and finishes its run (exit 0). A Python handler set
+    here is reset to the default by ``exec``; the parent's own handler is put back at once.
+    """
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return subprocess.Popen(args, **kwargs)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def all_pids(run: RuntimeRun) -> list[int]:
     return [pid for pids in run.pids.values() for pid in pids]
 
@@ -318,7 +334,7 @@ def test_every_process_ends_on_ctrl_c_of_the_supervisor(sig: signal.Signals) -> 
     args = ["-m", "passivebot", "runtime", "paper", "--duration", "30"]
     for key, val in FAST.items():
         args += ["--set", f"{key}={val}"]
-    sup = subprocess.Popen([sys.executable, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    sup = popen_as_from_a_terminal([sys.executable, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     children: list[Any] = []
     try:
         end = time.monotonic() + 30
