@@ -156,7 +156,7 @@ def cholesky(A: FloatArray, L: FloatArray, n: int) -> bool:
     return True
 
 
-@jit_bare
+@jit_inline
 def cholesky_solve(L: FloatArray, n: int, x: FloatArray) -> None:
     """Overwrite ``x[:n]`` by ``(L L^T)^-1 x[:n]`` (forward, then back substitution; ``dpotrs``).
 
@@ -479,7 +479,7 @@ def box_qp(
 box_qp_6 = specialise(box_qp, "box_qp_6", FIXED_M=BOX_QP_6_SIZE)
 
 
-@jit_bare
+@jit_inline
 def pivoted_cholesky(C: FloatArray, r: int, tol: float, piv: Any, dots: FloatArray) -> int:
     """LAPACK ``dpstf2`` (lower): ``P^T C P = L L^T`` with complete pivoting; returns the rank.
 
@@ -558,7 +558,7 @@ def project_stuck(
     pivoted Cholesky of ``H_SS`` (:func:`pivoted_cholesky`, rank cut ``1e-12 max diag(H_SS)``);
     rank 0 leaves ``v``; full rank ``N`` gives 0; otherwise ``v - X_P y`` with ``L L^T y = W_P v``
     on the pivoted independent rows ``P``; then components ``<= 1e-14 max |v|`` are set to 0.
-    ``work`` holds ``r² + 3 r + N`` floats, ``iwork`` ``r`` integers.
+    ``work`` holds ``r² + 3 r + N`` floats, ``iwork`` ``2 r`` integers.
     """
     N = v.shape[0]
     C = view2d(work, 0, r, r)
@@ -578,8 +578,13 @@ def project_stuck(
         for i in range(N):
             v[i] = 0.0
         return
+    # The pivoted independent rows as rows of W and columns of X, gathered once: the solve's
+    # two loops then load one index each instead of three (on[rows[piv[a]]]) per product.
+    sel = iwork[r : r + rank]
     for a in range(rank):
-        i = on[rows[iwork[a]]]
+        sel[a] = on[rows[iwork[a]]]
+    for a in range(rank):
+        i = sel[a]
         acc = 0.0
         for j in range(N):
             acc += W[i, j] * v[j]
@@ -589,7 +594,7 @@ def project_stuck(
     for j in range(N):
         acc = 0.0
         for a in range(rank):
-            acc += X[j, on[rows[iwork[a]]]] * y[a]
+            acc += X[j, sel[a]] * y[a]
         out[j] = v[j] - acc
         if abs(v[j]) > vmax:
             vmax = abs(v[j])
