@@ -169,11 +169,14 @@ def run_compiled(
     pending = np.zeros(2)
     lw, liw, lbw = lk.loop_buffers(n, k)
     noise = np.array([sens.wheel_speed_noise, sens.joint_angle_noise, sens.odometry_increment_noise])
-    # A process that is off gets None, and numba compiles the loop without its draws: the
-    # noiseless run keeps the machine code it had (a generator passed in cost it 5 %).
-    rng = rng if random_readings else None
-    noise_rng = noise_rng if Hc[lk.H_NOISE] > 0.0 else None
-    speed_rng = speed_rng if Hc[lk.H_FRACTION] > 0.0 else None
+    # A run with no random process at all passes None for all three generators, and numba
+    # compiles that loop without any draw: the noiseless run keeps its machine code (the
+    # generators passed in, their draws skipped at run time, cost it 2.6 to 5 %). Any random
+    # process passes all three, and the loop tests each process's own parameter at run time:
+    # two compiled versions of the loop, not one per combination of processes (there were
+    # five in the test suite, about 18 s of compilation each for two robots).
+    if not (random_readings or Hc[lk.H_NOISE] > 0.0 or Hc[lk.H_FRACTION] > 0.0):
+        rng = noise_rng = speed_rng = None
     # Where each generator stands, to put back if the run starts over in Python.
     starts = [(g, g.bit_generator.state) for g in (rng, noise_rng, speed_rng) if g is not None]
     rows = sim.n_steps // sim.record_every + 2

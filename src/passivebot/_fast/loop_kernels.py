@@ -215,8 +215,9 @@ def _pusher(Hc: Any, hs: Any, noise_rng: Any, speed_rng: Any, t: float, theta: f
     (x, y), force-noise std and time constant, speed-variation fraction and mean interval.
     ``hs`` (:data:`HS_SIZE`): the force noise's last value (2) and time, the speed factor
     and its next change time, advanced in place; ``noise_rng`` and ``speed_rng`` are the
-    pusher's own two child generators, or None where that process is off (numba then compiles
-    a version without it: the noiseless loop keeps the code it had).
+    pusher's own two child generators (a process whose parameter is 0 draws nothing), or None
+    in a run with no random process at all (numba then compiles a version without any draw:
+    the noiseless loop keeps the code it had).
     """
     if Hc[H_OFFSET] == 0.0:
         ex, ey = c, s + Hc[H_OFFSET]
@@ -228,7 +229,7 @@ def _pusher(Hc: Any, hs: Any, noise_rng: Any, speed_rng: Any, t: float, theta: f
     rx, ry = c * hx - s * hy, s * hx + c * hy
     v_along = (vx - omega * ry) * ex + (vy + omega * rx) * ey
     factor = 1.0
-    if speed_rng is not None:  # None: a constant speed (numba prunes the branch at compile time)
+    if speed_rng is not None and Hc[H_FRACTION] != 0.0:  # None: numba prunes the branch at compile time
         factor = _speed_factor(Hc, hs, speed_rng, t)
     push = Hc[H_GAIN] * (Hc[H_SPEED] * factor - v_along) + Hc[H_FEEDFORWARD]
     m = min(max(push, 0.0), push_limit)
@@ -273,8 +274,8 @@ def closed_loop(
     reruns the whole run in Python; the arrays then hold a partial run).
 
     ``Hc``, ``hs``, ``noise_rng`` and ``speed_rng`` are the pusher's (:func:`_pusher`).
-    ``rng`` is the plant's generator (None with ideal sensors: numba then compiles the loop
-    without any draw) and ``noise`` the standard deviations of the wheel-speed, joint-angle and
+    ``rng`` is the plant's generator (None, with the pusher's two, in a run with no random
+    process: numba then compiles the loop without any draw) and ``noise`` the standard deviations of the wheel-speed, joint-angle and
     odometry-increment noise (0: none, no draw); numba's ``Generator.normal``
     is numpy's algorithm on the same bit generator, so the loop draws the Python loop's numbers
     in its order and leaves the generator where the Python loop would. ``dropout`` is the
@@ -337,7 +338,8 @@ def closed_loop(
                 for w in range(k):
                     w_read[r, w] = ws[r, w]
                 j_read[r] = _quantise(q[3 + r] - q[2], joint_counts)
-            if rng is not None:  # numba prunes this at compile time for a None (noiseless) rng
+            # numba prunes this at compile time for a None rng (a run with no random process)
+            if rng is not None and (noise[0] > 0.0 or noise[1] > 0.0 or dropout > 0.0):
                 _sensor_noise(rng, noise, w_read, j_read)
                 if dropout > 0.0:  # then which readings came through, robot by robot
                     for r in range(n):
