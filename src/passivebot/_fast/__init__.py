@@ -104,8 +104,10 @@ def jit_inline(fn: F) -> F:
     run in the same order (the same bits), and the paper run took 0.874 of the time (median of
     300 interleaved calls; quartiles 0.835 and 0.910), for the velocity step, the step
     matrices and energies, the Cholesky factor and solves, the integration and the pusher.
-    Inlining the brake QP and the projection too gained about 3 % more but doubled the first
-    compilation (1.5 to 3.5 min), so they stay calls. Called from Python, a normal function.
+    Inlining the brake QP too gained about 3 % more but doubled the first compilation (1.5
+    to 3.5 min), so it stays a call; the projection on the stuck wheels alone is inlined (2.2 %
+    fewer instructions a paper run, about 10 s more compilation a version of the loop).
+    Called from Python, a normal function.
     """
     if not ENABLED:
         fn.py_func = fn  # type: ignore[attr-defined]

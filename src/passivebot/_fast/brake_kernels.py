@@ -538,7 +538,7 @@ def pivoted_cholesky(C: FloatArray, r: int, tol: float, piv: Any, dots: FloatArr
     return r
 
 
-@jit_bare
+@jit_inline
 def project_stuck(
     H: FloatArray,
     W: FloatArray,
