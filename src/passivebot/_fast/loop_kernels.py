@@ -275,10 +275,11 @@ def closed_loop(
 
     ``Hc``, ``hs``, ``noise_rng`` and ``speed_rng`` are the pusher's (:func:`_pusher`).
     ``rng`` is the plant's generator (None, with the pusher's two, in a run with no random
-    process: numba then compiles the loop without any draw) and ``noise`` the standard deviations of the wheel-speed, joint-angle and
-    odometry-increment noise (0: none, no draw); numba's ``Generator.normal``
-    is numpy's algorithm on the same bit generator, so the loop draws the Python loop's numbers
-    in its order and leaves the generator where the Python loop would. ``dropout`` is the
+    process: numba then compiles the loop without any draw) and ``noise`` the standard
+    deviations of the wheel-speed, joint-angle and odometry-increment noise (0: none, no
+    draw); numba's ``Generator.normal`` is numpy's algorithm on the same bit generator, so
+    the loop draws the Python loop's numbers in its order and leaves the generator where the
+    Python loop would. ``dropout`` is the
     encoder dropout's probability (:meth:`Plant.observe <passivebot.plant.Plant.observe>`: a
     uniform draw per robot after the readings' noise; a robot whose reading is lost does what
     :meth:`RobotController.step <passivebot.control.RobotController.step>` does on an invalid
