@@ -255,6 +255,27 @@ def test_noise_is_drawn_as_the_python_loop_draws_it(monkeypatch: pytest.MonkeyPa
 
 
 @needs_numba
+def test_the_loop_has_two_versions_noiseless_and_with_every_generator(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A run with no random process passes None for all three generators (numba prunes every
+    draw); any random process, alone or with others, passes all three, and the loop tests each
+    process's parameter at run time: two compiled versions, not one per mix of processes (the
+    test suite compiled five of the two-robot loop, about 18 s each)."""
+    import inspect
+
+    import passivebot._fast.loop_kernels as lk
+
+    names = list(inspect.signature(lk.closed_loop.py_func).parameters)
+    at = [names.index(g) for g in ("rng", "noise_rng", "speed_rng")]
+    calls = _used(monkeypatch)
+    for random in ({}, NOISY, SHAKY, DROPOUT, {"sensors": {"odometry_increment_noise_std": 1e-4}},
+                   {"human": {**SHAKY["human"], "speed_variation": {"fraction": 0.0}}}):
+        simulate(load_scenario("paper").with_overrides({"duration": 0.3, **random}))
+    assert calls == [True] * 6
+    kinds = {tuple(type(sig[j]).__name__ for j in at) for sig in lk.closed_loop_2x3.signatures}
+    assert kinds == {("NoneType",) * 3, ("NumPyRandomGeneratorType",) * 3}
+
+
+@needs_numba
 @pytest.mark.parametrize("overrides", [{}, {"controller": {"name": "capacity"}}, {"sensors": {"encoder_counts": 1024}},
                                        {"brakes": {"lag": 0.02}}, DROPOUT])
 def test_the_loop_compiled_for_two_robots_records_the_general_loops_bits(
