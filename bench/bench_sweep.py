@@ -5,23 +5,26 @@ Each sweep runs in a fresh process (``python -c``), through the public ``run_swe
 sweep -j N`` would: both pay the pool's start-up (the fork server importing the simulation and
 loading the compiled kernels), and neither inherits it from the other.
 
-The cases: 8 human speeds (0.2 to 0.55 m/s) x 5 durations (150 to 550 s on a 60 m x 40 m
+The cases: 16 human speeds (0.2 to 0.55 m/s) x 5 durations (150 to 550 s on a 60 m x 40 m
 looping path, 196 m long, so the cases differ in length; the faster humans finish the lap in
-356 to 560 s, which only shortens those cases) = 40 cases, ~13 300 simulated seconds, 8.5 to
-18 s of work on one core with the compiled closed loop (0.63 to 1.36 µs a step, from a quiet
-machine to a loaded one). The start-up (0.65 to 1 s: numba's import and the kernels' loading
-in the fork server) is serial, so it caps the efficiency by itself: the set is sized to keep
-it near a fifteenth of the work (a thirteenth on the quiet minutes of 2026-12-15). The
-earlier sets were sized for slower steps: 6 to 15 s on the paper path for the Python loop's
-170 µs step, then 12 cases for a 4 µs step, then 24 (6 speeds x 4 durations to 450 s) for
-1.6 µs, which after the inlining of 2026-12-14 were 9.5 s of work against 1.0 s of start-up
-(0.90 at best with each case at its one-worker speed).
+356 to 560 s, which only shortens those cases) = 80 cases, ~26 600 simulated seconds, 17 s of
+work on one core with the compiled closed loop on a quiet minute (0.63 µs a step; 1.36 µs on
+loaded ones). The start-up (0.65 to 1 s: numba's import and the kernels' loading in the fork
+server) is serial and paid by both sweeps, so it caps the efficiency by itself at
+``(S + W) / (2 S + W)`` for start-up ``S`` and work ``W``: the set is sized to keep it near a
+twenty-fifth of the work (cap 0.96), as a sweep at scale (thousands of cases) has it far
+smaller still. The earlier sets were sized for slower steps: 6 to 15 s on the paper path for
+the Python loop's 170 µs step, then 12 cases for a 4 µs step, then 24 (6 speeds x 4
+durations to 450 s) for 1.6 µs, then 40 (8 speeds x 5 durations) for 1.36 µs. On the quiet
+minutes of 2026-12-15 those 40 were 8.4 s of work against 0.65 s of start-up (cap 0.93),
+and full benches gave 0.886, 0.904 and 0.877, the machine's own ceiling 0.96 to 1.0.
 
-The figure is the best of three rounds: each round runs the 1-worker sweep, then the 2-worker
+The figure is the best of two rounds: each round runs the 1-worker sweep, then the 2-worker
 one, and each side's fastest wall time counts (the machines are noisy, and a disturbance of a
 few seconds slows one sweep of a round and not the other: on one quiet minute of 2026-12-15
-three single rounds gave 0.915, 0.925 and 0.938, a full bench's single round 0.886). The
-least efficient round is ``sweep_parallel_efficiency_worst_round``.
+single rounds of the 40 cases gave 0.915 to 0.989, the last one above the cap because its
+1-worker sweep had been slowed). The least efficient round is
+``sweep_parallel_efficiency_worst_round``.
 
 Supporting figures: ``sweep_startup_s`` (the 1-worker wall time not spent in cases: pool
 start-up and the per-case writes) and ``sweep_case_slowdown`` (mean wall time of a case on 2
@@ -133,8 +136,8 @@ def machine_efficiency(kind: str, reps: int) -> float:
     return alone / max(side_by_side(kind, reps, 2))
 
 
-def run(tiny: bool = False, rounds: int = 3) -> dict[str, float]:
-    speeds, durations = ("0.3,0.4", "0.1") if tiny else ("0.2:0.55:8", "150:550:5")
+def run(tiny: bool = False, rounds: int = 2) -> dict[str, float]:
+    speeds, durations = ("0.3,0.4", "0.1") if tiny else ("0.2:0.55:16", "150:550:5")
     # Rounds of (1 worker, 2 workers), interleaved; each side's best wall time counts, as the
     # best of several calls does in every other figure (module docstring).
     pairs = [(sweep_run(1, speeds, durations), sweep_run(2, speeds, durations)) for _ in range(1 if tiny else rounds)]
