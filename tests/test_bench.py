@@ -77,17 +77,20 @@ def test_report_table_marks_targets() -> None:
 def test_the_sweep_figure_takes_each_sides_best_round(monkeypatch: pytest.MonkeyPatch) -> None:
     # Rounds of (1 worker, 2 workers): the efficiency is the best 1-worker wall over twice the
     # best 2-worker wall, which may come from different rounds; the worst round is reported too.
-    sys.path.insert(0, str(ROOT / "bench"))
+    monkeypatch.syspath_prepend(str(ROOT / "bench"))
     import bench_sweep
 
     walls = iter([10.0, 6.0, 12.0, 5.5])  # round 1: 10 / 6, round 2: 12 / 5.5
+    order: list[int] = []
 
     def fake_sweep(workers: int, speeds: str, durations: str) -> dict[str, float]:
+        order.append(workers)
         return {"wall": next(walls), "case_sum": 8.0, "case_mean": 0.1}
 
     monkeypatch.setattr(bench_sweep, "sweep_run", fake_sweep)
     monkeypatch.setattr(bench_sweep, "machine_efficiency", lambda kind, reps: 1.0)
     out = bench_sweep.run(rounds=2)
+    assert order == [1, 2, 1, 2]  # interleaved: a disturbance of a few seconds falls on one side of one round
     assert out["sweep_rounds"] == 2.0
     assert out["sweep_1_worker_s"] == 10.0 and out["sweep_2_workers_s"] == 5.5
     assert out["sweep_parallel_efficiency"] == pytest.approx(10.0 / 11.0)
